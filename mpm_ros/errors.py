@@ -1,0 +1,30 @@
+"""The exceptions raised by the mpm_ros core.
+
+Every message names the problem and, where there is a finite set of valid choices, lists them.
+"""
+
+
+class MpmError(Exception):
+    """Base class of every error the core raises on bad input."""
+
+
+class RobotModelError(MpmError):
+    """The URDF or the robot config cannot be used (missing, unparsable, inconsistent)."""
+
+
+class ConfigError(MpmError):
+    """A run or problem setting is out of range or not one of the valid choices."""
+
+
+class InvalidInputError(MpmError):
+    """A posture, obstacle or function given to the core is malformed (NaN, wrong size, ...)."""
+
+
+class InfeasibleNominalError(MpmError):
+    """The nominal posture cannot seed the problem (feet off the ground, in collision, ...)."""
+
+
+def choices_message(what: str, value: object, valid: object) -> str:
+    """Format 'unknown <what> <value>; valid: a, b, c'."""
+    valid_list = ', '.join(sorted(str(v) for v in valid))  # type: ignore[attr-defined]
+    return f'unknown {what} {value!r}; valid: {valid_list}'

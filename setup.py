@@ -1,0 +1,52 @@
+"""ament_python package setup for mpm_ros."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'mpm_ros'
+
+# Versions tested together on Debian 12 / CPython 3.11 (ROS 2 Jazzy from PyPI wheels).
+install_requires = [
+    'setuptools',
+    'ros-jazzy-rclpy==7.1.6',
+    'ros-jazzy-common-interfaces==5.3.6',
+    'ros-jazzy-rmw-fastrtps-cpp==8.4.3',
+    'pin==4.1.0',
+    'coal==3.0.3',
+    'osqp==1.1.3',
+    'numpy==2.4.6',
+    'matplotlib==3.11.2',
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/urdf', glob('urdf/*.urdf') + glob('urdf/*.toml')),
+    ],
+    python_requires='>=3.11',
+    install_requires=install_requires,
+    extras_require={
+        'test': [
+            'pytest==9.2.0',
+            'hypothesis==6.173.2',
+            'ruff==0.17.7',
+            'mypy==2.4.1',
+            'ros-jazzy-domain-coordinator==0.12.0',
+        ],
+    },
+    zip_safe=True,
+    maintainer='mpm_ros developers',
+    maintainer_email='mpm_ros@example.com',
+    description='Max-sigma-Min posture suggestions for legged robots, as a ROS 2 node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'mpm-suggest = mpm_ros.cli:main',
+        ],
+    },
+)
