@@ -103,8 +103,8 @@ class FunctionProblem:
         return self.lower - x, self.upper - x
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """x + dx."""
-        return x + dx
+        """x + dx projected into the box (the QP honours bounds only to its tolerance)."""
+        return np.clip(x + dx, self.lower, self.upper)
 
     def cost(self, x: FloatArray) -> float:
         """f(x); non-finite or non-numeric values become inf so the SQP rejects the step."""

@@ -335,8 +335,13 @@ class PostureProblem:
         return lower, upper
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """x ⊕ dx on the floating-base configuration manifold."""
-        return np.asarray(pin.integrate(self.model, x, dx))
+        """x ⊕ dx on the floating-base configuration manifold, joints kept within limits.
+
+        The QP honours the limits only to its tolerance; clipping is the exact projection.
+        """
+        out = np.asarray(pin.integrate(self.model, x, dx))
+        np.clip(out[7:], self.lower, self.upper, out=out[7:])
+        return out
 
     def linearize(self, x: FloatArray, with_hessian: bool) -> Linearization:
         """Values and exact first derivatives at x (see the module docstring)."""
@@ -475,7 +480,7 @@ class PostureProblem:
         values[:near.size] = margin - dist[near]
         if jac is not None:
             for row, k in enumerate(near):
-                jac[row] = -self._distance_gradient(int(k), results[k])
+                jac[row] = -self._distance_gradient(int(k), results[int(k)])
         return values, jac
 
     def _distance_gradient(self, k: int, result: coal.DistanceResult) -> FloatArray:

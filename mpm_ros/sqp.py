@@ -40,6 +40,7 @@ from scipy import sparse
 from mpm_ros.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
+PROBE_HESSIAN_SCALE = 1e-3
 Sense = Literal['minimize', 'maximize']
 
 
@@ -246,6 +247,8 @@ class _OsqpWorkspace:
         self._p_index = _csc_positions(self._p_pattern)
         self._a_index = _csc_positions(self._a_pattern)
         self._solver: osqp.OSQP | None = None
+        # Loose ADMM tolerances suffice: the SQP's ratio test judges every step on the exact
+        # merit, and a step's bound violations are projected away by ``integrate``.
 
     def solve(self, qp: QpMatrices, warm_x: FloatArray | None) -> FloatArray | None:
         """Solve one QP; None when OSQP fails or returns non-finite values."""
@@ -260,9 +263,9 @@ class _OsqpWorkspace:
                 (ax, self._a_pattern.indices, self._a_pattern.indptr), shape=qp.A.shape)
             self._solver = osqp.OSQP()
             self._solver.setup(
-                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polish=False,
-                eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, warm_starting=True,
-                adaptive_rho=True)
+                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polish=True,
+                eps_abs=1e-3, eps_rel=1e-3, max_iter=500, warm_starting=True,
+                adaptive_rho=True, rho=1.0)
         else:
             self._solver.update(q=qp.q, l=lower, u=upper, Px=px, Ax=ax)
         if warm_x is not None:
@@ -365,6 +368,11 @@ class SqpSolver:
             step_norm = float(np.max(np.abs(dx))) if n else 0.0
             if predicted <= s.improvement_tolerance * (1.0 + abs(merit)) or \
                     step_norm < s.step_tolerance:
+                if hessian_scale > PROBE_HESSIAN_SCALE and sense == 'minimize':
+                    # A Gauss-Newton model hides descent near a maximum (its steps vanish where
+                    # the true curvature is negative): check with a nearly linear model first.
+                    hessian_scale = PROBE_HESSIAN_SCALE
+                    continue
                 # The model sees no progress at this penalty: done, or raise the penalty.
                 if _violation(lin.eq, lin.ineq) <= s.constraint_tolerance:
                     status = 'converged'

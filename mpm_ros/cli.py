@@ -1,0 +1,210 @@
+"""``mpm-suggest``: run a strategy on a robot from the command line and print the postures.
+
+With no arguments it runs Max-σ-Min on the default robot (our WAREC-1, biped stance, arms down)
+for a few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+import json
+import logging
+import math
+from pathlib import Path
+import sys
+import time
+from typing import TextIO
+
+from mpm_ros.errors import MpmError
+from mpm_ros.minima import Minimum
+from mpm_ros.obstacles import parse_obstacle
+from mpm_ros.problem import COST_MODES, PostureProblem, PostureSpec, ProblemSettings
+from mpm_ros.robot import default_config_path
+from mpm_ros.strategies import LocalSolve, RunConfig, RunResult, Search, STRATEGIES
+
+DEFAULT_BUDGET_S = 3.0
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from exc
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'{text!r} is not finite')
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (shared with the docs)."""
+    parser = argparse.ArgumentParser(
+        prog='mpm-suggest', description=__doc__,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument('--config', default=str(default_config_path()),
+                        help='robot config (TOML) beside its URDF')
+    parser.add_argument('--urdf', default=None, help="URDF file overriding the config's")
+    parser.add_argument('--strategy', choices=STRATEGIES, default='mpm')
+    parser.add_argument('--budget', type=_finite_float, default=DEFAULT_BUDGET_S,
+                        help='wall-clock budget, seconds (maximization included)')
+    parser.add_argument('--max-postures', type=int, default=None,
+                        help='stop after this many distinct feasible minima')
+    parser.add_argument('--max-solves', type=int, default=None,
+                        help='stop after this many local solves (reproducible with --seed)')
+    parser.add_argument('--sigma-deg', type=_finite_float, default=None,
+                        help='perturbation std, degrees (default: 5 for mpm, 20 for nominal)')
+    parser.add_argument('--seed', type=int, default=None, help='seed of the start sequence')
+    parser.add_argument('--workers', type=int, default=None,
+                        help='processes (the caller included); default: all cores')
+    parser.add_argument('--cost', choices=COST_MODES, default='contact',
+                        help='contact: feet wrenches chosen to minimize torques; gravity: '
+                             'generalized gravity only')
+    parser.add_argument('--collision-margin', type=_finite_float, default=0.01, help='metres')
+    parser.add_argument('--com-margin', type=_finite_float, default=0.02, help='metres')
+    parser.add_argument('--no-self-collision', action='store_true',
+                        help='do not check robot-robot pairs')
+    parser.add_argument('--obstacle', action='append', default=[],
+                        metavar='SHAPE:x,y,z,DIMS',
+                        help='box:x,y,z,sx,sy,sz | sphere:x,y,z,r | cylinder:x,y,z,r,length '
+                             '(world frame, metres); repeatable')
+    parser.add_argument('--json', metavar='OUT', default=None, help='write the result as JSON')
+    parser.add_argument('--png', metavar='OUT', default=None,
+                        help='render the postures found to a PNG gallery')
+    parser.add_argument('--top', type=int, default=10, help='table rows printed')
+    parser.add_argument('--quiet', action='store_true', help='no progress line')
+    return parser
+
+
+class _Progress:
+    """A live progress line on a terminal; silent otherwise."""
+
+    def __init__(self, stream: TextIO, budget_s: float, enabled: bool) -> None:
+        self.stream = stream
+        self.budget_s = budget_s
+        self.enabled = enabled and stream.isatty()
+        self.start = time.monotonic()
+        self.last = 0.0
+
+    def __call__(self, solve: LocalSolve, minima: tuple[Minimum, ...], is_new: bool) -> None:
+        now = time.monotonic()
+        if not self.enabled or now - self.last < 0.1:
+            return
+        self.last = now
+        best = f'{minima[0].cost:.1f}' if minima else '-'
+        left = max(0.0, self.budget_s - (now - self.start))
+        self.stream.write(f'\r  {len(minima)} postures, best cost {best} (N·m)², '
+                          f'{left:4.1f} s left ')
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.stream.write('\r' + ' ' * 60 + '\r')
+            self.stream.flush()
+
+
+def result_json(args: argparse.Namespace, problem: PostureProblem,
+                result: RunResult) -> dict[str, object]:
+    """The documented JSON document of a run."""
+    stats = result.stats
+    return {
+        'robot': problem.robot.config.name,
+        'urdf': str(problem.robot.config.urdf_path),
+        'config': str(args.config),
+        'strategy': result.strategy,
+        'budget_s': args.budget,
+        'seed': result.seed,
+        'sigma_rad': result.sigma,
+        'cost_mode': problem.settings.cost,
+        'com_margin_required': problem.settings.com_margin,
+        'collision_margin_required': problem.settings.collision_margin,
+        'stop_reason': result.stop_reason,
+        'stats': {
+            'local_solves': stats.local_solves, 'converged': stats.converged,
+            'feasible': stats.feasible, 'distinct': stats.distinct,
+            'isolated': stats.isolated, 'elapsed_s': stats.elapsed_s,
+            'time_to_first_s': stats.time_to_first_s,
+            'maximization_s': stats.maximization_s, 'dropped': stats.dropped,
+            'workers': stats.workers,
+        },
+        'nominal': problem.posture(result.nominal_x).to_json(),
+        'local_maximum': (problem.posture(result.local_maximum.x).to_json()
+                          if result.local_maximum is not None else None),
+        'postures': [dict(problem.posture(m.x).to_json(), isolated=m.isolated, hits=m.hits)
+                     for m in result.minima],
+        'warnings': list(result.warnings),
+    }
+
+
+def format_table(problem: PostureProblem, result: RunResult, top: int) -> str:
+    """The printed table and summary line."""
+    nominal_cost = problem.cost(result.nominal_x)
+    lines = [f'{"rank":>4} {"cost (N·m)²":>12} {"max |τ| N·m":>11} {"min dist mm":>11} '
+             f'{"COM margin mm":>13} {"hits":>4}  valley']
+    for rank, minimum in enumerate(result.minima[:top], start=1):
+        posture = problem.posture(minimum.x)
+        lines.append(
+            f'{rank:>4} {posture.cost:>12.1f} {max(abs(t) for t in posture.torques):>11.1f} '
+            f'{posture.min_distance * 1000:>11.1f} {posture.com_margin * 1000:>13.1f} '
+            f'{minimum.hits:>4}  {"isolated" if minimum.isolated else "flat"}')
+    if len(result.minima) > top:
+        lines.append(f'  ... {len(result.minima) - top} more (use --top or --json)')
+    s = result.stats
+    first = f'{s.time_to_first_s:.3f} s' if s.time_to_first_s is not None else 'none'
+    best = f'{result.minima[0].cost:.1f}' if result.minima else 'n/a'
+    maximization = f', maximization {s.maximization_s:.3f} s' if s.maximization_s else ''
+    lines.append(
+        f'{result.strategy}: {s.distinct} distinct feasible postures ({s.isolated} isolated) '
+        f'from {s.local_solves} local solves in {s.elapsed_s:.2f} s '
+        f'({s.distinct / max(s.elapsed_s, 1e-9):.1f}/s, {s.workers} worker(s)); best cost {best} '
+        f'vs nominal {nominal_cost:.1f} (N·m)²; first feasible at {first}{maximization}; '
+        f'stopped by {result.stop_reason}; seed {result.seed}')
+    return '\n'.join(lines)
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Parse, run, print; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format='mpm-suggest: warning: %(message)s')
+    try:
+        obstacles = tuple(parse_obstacle(text, name=f'{text.partition(":")[0]}{i}')
+                          for i, text in enumerate(args.obstacle))
+        settings = ProblemSettings(cost=args.cost, collision_margin=args.collision_margin,
+                                   com_margin=args.com_margin,
+                                   self_collision=not args.no_self_collision)
+        config = RunConfig(
+            strategy=args.strategy, budget_s=args.budget, max_postures=args.max_postures,
+            sigma=math.radians(args.sigma_deg) if args.sigma_deg is not None else None,
+            seed=args.seed, workers=args.workers, max_solves=args.max_solves)
+        spec = PostureSpec(config_path=str(Path(args.config).resolve()),
+                           urdf_path=str(Path(args.urdf).resolve()) if args.urdf else None,
+                           obstacles=obstacles, settings=settings)
+        search = Search()
+        try:
+            problem, _ = search.problem(spec)
+            progress = _Progress(sys.stderr, args.budget, enabled=not args.quiet)
+            result = search.run(spec, config, on_solve=progress)
+            progress.close()
+        finally:
+            search.close()
+        print(format_table(problem, result, args.top))
+        if args.json:
+            Path(args.json).write_text(json.dumps(result_json(args, problem, result), indent=1))
+        if args.png:
+            from mpm_ros.gallery import render_result
+            render_result(problem, result, args.png)
+    except MpmError as exc:
+        print(f'mpm-suggest: error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f'mpm-suggest: error: {exc}', file=sys.stderr)
+        return 2
+    return 0 if result.minima else 1
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console-script entry point."""
+    try:
+        sys.exit(run(argv))
+    except KeyboardInterrupt:
+        sys.exit(130)
