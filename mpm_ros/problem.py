@@ -238,15 +238,34 @@ class PostureProblem:
         self.geom_data = pin.GeometryData(geom_model)
         for request in self.geom_data.distanceRequests:
             request.enable_signed_distance = True
-            request.enable_nearest_points = True
             # Repeatable distances: no GJK guess carried over from the previous query.
-            request.enable_cached_gjk_guess = False
             request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            # 1e-6 m (the default) makes distance differences noisy; below 1e-8 GJK can fail.
+            request.gjk_tolerance = 1e-7
+            request.epa_tolerance = 1e-7
         self._pairs = np.array(pairs, dtype=int).reshape(-1, 2)
         self._pair_joints = np.array(
             [[geom_model.geometryObjects[a].parentJoint, geom_model.geometryObjects[b].parentJoint]
              for a, b in pairs], dtype=int).reshape(-1, 2)
         self._pair_labels = [self._geom_label(a) + ' / ' + self._geom_label(b) for a, b in pairs]
+        centers, radii = [], []
+        for geom in geom_model.geometryObjects:
+            geom.geometry.computeLocalAABB()
+            centers.append(np.asarray(geom.geometry.aabb_center, dtype=float).copy())
+            radii.append(float(geom.geometry.aabb_radius))
+        self._geom_centers = centers
+        radius = np.array(radii)
+        self._pair_radii = radius[self._pairs[:, 0]] + radius[self._pairs[:, 1]] if pairs else \
+            np.zeros(0)
+        # Row j: the velocity columns that move joint j (its support chain); universe: none.
+        model = self.model
+        masks = np.zeros((model.njoints, model.nv))
+        for joint in range(1, model.njoints):
+            for ancestor in model.supports[joint]:
+                if ancestor > 0:
+                    start = model.idx_vs[ancestor]
+                    masks[joint, start:start + model.nvs[ancestor]] = 1.0
+        self._support_masks = masks
 
     def _geom_label(self, gid: int) -> str:
         geom = self.geom_model.geometryObjects[gid]
@@ -463,6 +482,27 @@ class PostureProblem:
         pin.computeDistances(self.geom_model, self.geom_data)
         return np.array([r.min_distance for r in self.geom_data.distanceResults])
 
+    def _near_pairs(self) -> tuple[npt.NDArray[np.intp], FloatArray, list[coal.DistanceResult]]:
+        """Pairs within margin + activation distance: (pair indices, distances, results).
+
+        A bounding-sphere test discards far pairs before any exact query (placements must be
+        up to date); each remaining pair gets one exact signed-distance query.
+        """
+        oMg = self.geom_data.oMg
+        centers = np.array([oMg[g].act(c) for g, c in enumerate(self._geom_centers)])
+        gap = np.linalg.norm(centers[self._pairs[:, 0]] - centers[self._pairs[:, 1]], axis=1)
+        gap -= self._pair_radii
+        reach = self.settings.collision_margin + self.settings.activation_distance
+        candidates = np.flatnonzero(gap < reach)
+        results = [pin.computeDistance(self.geom_model, self.geom_data, int(k))
+                   for k in candidates]
+        dist = np.array([r.min_distance for r in results])
+        keep = np.flatnonzero(dist < reach)
+        k_max = self.settings.max_active_pairs
+        if keep.size > k_max:
+            keep = keep[np.argsort(dist[keep])[:k_max]]
+        return candidates[keep], dist[keep], [results[i] for i in keep]
+
     def _collision_rows(self, jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
         """margin − d_k − ∇d_k·dx <= 0 for the closest pairs (placements already updated)."""
         k_max = self.settings.max_active_pairs
@@ -470,35 +510,29 @@ class PostureProblem:
         jac = np.zeros((k_max, self.tangent_dim)) if jacobian else None
         if not len(self._pairs):
             return values, jac
-        pin.computeDistances(self.geom_model, self.geom_data)
-        results = self.geom_data.distanceResults
-        dist = np.array([r.min_distance for r in results])
-        margin = self.settings.collision_margin
-        near = np.flatnonzero(dist < margin + self.settings.activation_distance)
-        if near.size > k_max:
-            near = near[np.argsort(dist[near])[:k_max]]
-        values[:near.size] = margin - dist[near]
-        if jac is not None:
-            for row, k in enumerate(near):
-                jac[row] = -self._distance_gradient(int(k), results[int(k)])
+        near, dist, results = self._near_pairs()
+        values[:near.size] = self.settings.collision_margin - dist
+        if jac is not None and near.size:
+            jac[:near.size] = -self._distance_gradients(near, results)
         return values, jac
 
-    def _distance_gradient(self, k: int, result: coal.DistanceResult) -> FloatArray:
-        """∂d/∂v = nᵀ (J_b(p_b) − J_a(p_a)), n from a to b, point Jacobians in world axes."""
-        normal = np.asarray(result.normal)
-        grad = np.zeros(self.tangent_dim)
+    def _distance_gradients(self, pairs: npt.NDArray[np.intp],
+                            results: list[coal.DistanceResult]) -> FloatArray:
+        """∂d/∂v = nᵀ (J_b(p_b) − J_a(p_a)) per pair, n from a to b.
+
+        With the world-frame joint Jacobians (spatial velocity at the world origin, columns of
+        each joint's support), a point p moves at v_p = v_O + ω × p, so
+        nᵀ v_p = nᵀ J_lin + (p × n)ᵀ J_ang on the support columns.
+        """
+        jac = np.asarray(self.data.J)
+        normals = np.array([r.normal for r in results])
+        grads = np.zeros((len(results), self.tangent_dim))
         for side, sign in ((0, -1.0), (1, 1.0)):
-            joint = int(self._pair_joints[k, side])
-            if joint == 0:
-                continue
-            point = np.asarray(result.getNearestPoint1() if side == 0
-                               else result.getNearestPoint2())
-            jj = pin.getJointJacobian(self.model, self.data, joint,
-                                      pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            arm = point - self.data.oMi[joint].translation
-            # v_p = v_o + ω × arm  ⇒  nᵀ v_p = nᵀ J_lin + (arm × n)ᵀ J_ang
-            grad += sign * (normal @ jj[:3] + np.cross(arm, normal) @ jj[3:])
-        return grad
+            points = np.array([r.getNearestPoint1() if side == 0 else r.getNearestPoint2()
+                               for r in results])
+            rows = normals @ jac[:3] + np.cross(points, normals) @ jac[3:]
+            grads += sign * rows * self._support_masks[self._pair_joints[pairs, side]]
+        return grads
 
     # -- results --------------------------------------------------------------------------
 

@@ -116,6 +116,7 @@ class SqpSettings:
         constraint_tolerance: ‖violation‖∞ at which the constraints count as satisfied.
         regularization: δ added to the Hessian model's diagonal (and the whole model when
             maximizing), keeps the QP strictly convex.
+        violation_alarm: an accepted step whose violation exceeds this and grows raises μ.
     """
 
     max_iterations: int = 60
@@ -131,6 +132,7 @@ class SqpSettings:
     improvement_tolerance: float = 1e-6
     constraint_tolerance: float = 1e-4
     regularization: float = 1e-4
+    violation_alarm: float = 1e-3
 
     def __post_init__(self) -> None:
         """Refuse values that would make the solver loop or diverge."""
@@ -339,6 +341,7 @@ class SqpSolver:
         if not _finite_linearization(lin):
             return self._result(x, lin.cost, np.inf, False, 'nonfinite', 0, 0, start)
         merit = sign * lin.cost + penalty * _penalty_sum(lin.eq, lin.ineq)
+        previous_violation = _violation(lin.eq, lin.ineq)
         while iterations < s.max_iterations:
             if (deadline is not None and time.monotonic() >= deadline) or \
                     (should_stop is not None and should_stop()):
@@ -398,6 +401,13 @@ class SqpSolver:
                 if not _finite_linearization(lin):
                     return self._result(x, lin.cost, np.inf, False, 'nonfinite',
                                         iterations, qp_failures, start)
+                violation = _violation(lin.eq, lin.ineq)
+                if violation > max(previous_violation, s.violation_alarm) and \
+                        penalty < s.max_penalty:
+                    # The cost is buying constraint violation (typical when maximizing): the
+                    # penalty is below the multipliers, so raise it before drifting further.
+                    penalty = min(penalty * s.penalty_growth, s.max_penalty)
+                previous_violation = violation
                 merit = sign * lin.cost + penalty * _penalty_sum(lin.eq, lin.ineq)
                 if ratio >= s.expand_ratio:
                     radius = min(2.0 * radius, s.max_trust_radius)
