@@ -208,3 +208,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         sys.exit(run(argv))
     except KeyboardInterrupt:
         sys.exit(130)
+
+
+if __name__ == '__main__':
+    main()

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 import logging
 import math
+import warnings
 from typing import Literal
 
 import coal
@@ -240,6 +241,11 @@ class PostureProblem:
             request.enable_signed_distance = True
             # Repeatable distances: no GJK guess carried over from the previous query.
             request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
+            with warnings.catch_warnings():
+                # Deprecated in coal 3, but still defaults to True and still overrides the
+                # initial-guess setting: switched off explicitly, or results drift by ~1e-7.
+                warnings.simplefilter('ignore', DeprecationWarning)
+                request.enable_cached_gjk_guess = False
             # 1e-6 m (the default) makes distance differences noisy; below 1e-8 GJK can fail.
             request.gjk_tolerance = 1e-7
             request.epa_tolerance = 1e-7

@@ -265,13 +265,18 @@ class _OsqpWorkspace:
                 (ax, self._a_pattern.indices, self._a_pattern.indptr), shape=qp.A.shape)
             self._solver = osqp.OSQP()
             self._solver.setup(
-                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polish=True,
+                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polishing=True,
                 eps_abs=1e-3, eps_rel=1e-3, max_iter=500, warm_starting=True,
-                adaptive_rho=True, rho=1.0)
+                adaptive_rho=True, rho=1.0,
+                adaptive_rho_interval=25)  # a fixed interval: the default is timing-based
         else:
             self._solver.update(q=qp.q, l=lower, u=upper, Px=px, Ax=ax)
         if warm_x is not None:
             self._solver.warm_start(x=warm_x)
+        else:
+            # A fresh local solve must not depend on the previous one (reproducible seeds).
+            self._solver.update_settings(rho=1.0)
+            self._solver.warm_start(x=np.zeros(qp.q.shape[0]), y=np.zeros(qp.lower.shape[0]))
         result = self._solver.solve(raise_error=False)
         if result.info.status_val not in (1, 2) or result.x is None:
             return None

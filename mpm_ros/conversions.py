@@ -1,0 +1,447 @@
+"""Conversions between ROS 2 messages and the mpm_ros core, with the input validation of the node.
+
+Everything here is a pure function of its arguments (no node, no graph), so it is tested without
+DDS. Inputs come from the network and are untrusted: every function refuses or caps what it
+cannot use, and says why in a sentence the node logs and reports to the caller.
+
+* ``sensor_msgs/JointState`` -> nominal joint values by name (:func:`nominal_from_joint_state`).
+* ``visualization_msgs/MarkerArray`` -> obstacles keyed by (ns, id), with RViz 2 semantics
+  (:func:`apply_marker_array`).
+* ``std_msgs/String`` robot_description -> a URDF text safe to hand to the core
+  (:func:`check_robot_description`).
+* Results -> ``trajectory_msgs/JointTrajectory``, ``geometry_msgs/PoseArray``,
+  ``sensor_msgs/JointState`` and the JSON summary of the service.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping, Sequence
+import json
+import math
+from typing import Any, TypeVar
+import xml.etree.ElementTree as ElementTree
+
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Pose, PoseArray
+import numpy as np
+import numpy.typing as npt
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mpm_ros.errors import InvalidInputError, MpmError, RobotModelError
+from mpm_ros.obstacles import Obstacle
+from mpm_ros.problem import Posture
+from mpm_ros.robot import MAX_URDF_BYTES
+from mpm_ros.strategies import RunResult
+
+FloatArray = npt.NDArray[np.float64]
+MsgT = TypeVar('MsgT')
+ObstacleKey = tuple[str, int]
+
+# Caps on untrusted input. The byte caps are checked before deserialization: rclpy turns a
+# million-name JointState (20 MB) into 300 MB of Python objects, and a MarkerArray costs about
+# 90 µs per marker to deserialize, so size is the only cheap early refusal.
+MAX_JOINT_NAMES = 1000
+MAX_JOINT_STATE_BYTES = 256 * 1024
+MAX_MARKERS = 1000
+MAX_OBSTACLES = 1000
+MAX_MARKER_ARRAY_BYTES = 1024 * 1024
+MAX_ROBOT_DESCRIPTION_BYTES = MAX_URDF_BYTES
+# Beyond this a quaternion is not a rounding error away from unit length: say so when
+# normalizing it.
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+SUPPORTED_MARKER_TYPES: dict[int, str] = {
+    Marker.CUBE: 'CUBE', Marker.SPHERE: 'SPHERE', Marker.CYLINDER: 'CYLINDER'}
+MARKER_TYPE_NAMES: dict[int, str] = {
+    Marker.ARROW: 'ARROW', Marker.CUBE: 'CUBE', Marker.SPHERE: 'SPHERE',
+    Marker.CYLINDER: 'CYLINDER', Marker.LINE_STRIP: 'LINE_STRIP', Marker.LINE_LIST: 'LINE_LIST',
+    Marker.CUBE_LIST: 'CUBE_LIST', Marker.SPHERE_LIST: 'SPHERE_LIST', Marker.POINTS: 'POINTS',
+    Marker.TEXT_VIEW_FACING: 'TEXT_VIEW_FACING', Marker.MESH_RESOURCE: 'MESH_RESOURCE',
+    Marker.TRIANGLE_LIST: 'TRIANGLE_LIST'}
+
+
+def _size(n_bytes: int) -> str:
+    if n_bytes >= 1024 * 1024:
+        return f'{n_bytes / (1024 * 1024):.1f} MiB'
+    return f'{n_bytes / 1024:.1f} KiB'
+
+
+def deserialize_bounded(data: bytes, msg_type: type[MsgT], max_bytes: int, what: str) -> MsgT:
+    """Deserialize a raw (CDR) message, refusing it unread when larger than ``max_bytes``.
+
+    Raises:
+        InvalidInputError: too large, or not a valid serialization of ``msg_type``.
+
+    """
+    if len(data) > max_bytes:
+        raise InvalidInputError(
+            f'{what} of {_size(len(data))} ignored: larger than the {_size(max_bytes)} limit')
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception as exc:  # noqa: BLE001 - rmw raises RMWError, TypeError, ... on garbage
+        raise InvalidInputError(f'{what} ignored: cannot deserialize it ({exc})') from exc
+
+
+# -- JointState -> nominal posture -------------------------------------------------------------
+
+
+def nominal_from_joint_state(
+    msg: JointState, joint_names: Sequence[str], lower: FloatArray, upper: FloatArray,
+    max_names: int = MAX_JOINT_NAMES,
+) -> tuple[dict[str, float], list[str]]:
+    """Read the joint values of a nominal-posture JointState, matched by name.
+
+    Unknown joints are ignored and values outside the limits are clamped, each with a warning.
+    A message that cannot be trusted as a whole (too many names, names and positions of
+    different lengths, duplicate names, a NaN or infinite position) is refused: applying part of
+    a corrupt posture would silently move joints the operator did not choose.
+
+    Args:
+        msg: the message; ``velocity`` and ``effort`` are ignored.
+        joint_names: the robot's actuated joints, in model order.
+        lower: their lower limits (rad).
+        upper: their upper limits (rad).
+        max_names: the cap on ``len(msg.name)``.
+
+    Returns:
+        The values by joint name (only the joints the message sets) and the warnings.
+
+    Raises:
+        InvalidInputError: the message is refused (the message says why).
+
+    """
+    names = msg.name
+    positions = msg.position
+    if len(names) > max_names:
+        raise InvalidInputError(
+            f'JointState with {len(names)} names ignored: more than the {max_names} allowed')
+    if len(names) != len(positions):
+        raise InvalidInputError(
+            f'JointState ignored: {len(names)} names but {len(positions)} positions')
+    if len(set(names)) != len(names):
+        duplicates = sorted(n[:40] for n, count in Counter(names).items() if count > 1)
+        raise InvalidInputError(f'JointState ignored: duplicate joint names {duplicates[:5]}')
+    bad = [(n, p) for n, p in zip(names, positions) if not math.isfinite(p)]
+    if bad:
+        listed = ', '.join(f'{n!r}={p}' for n, p in bad[:5])
+        raise InvalidInputError(f'JointState ignored: non-finite positions {listed}')
+    index = {name: i for i, name in enumerate(joint_names)}
+    values: dict[str, float] = {}
+    warnings: list[str] = []
+    unknown = [n for n in names if n not in index]
+    if unknown:
+        shown = ', '.join(repr(n[:40]) for n in unknown[:5])
+        more = f' and {len(unknown) - 5} more' if len(unknown) > 5 else ''
+        warnings.append(f'JointState: unknown joints ignored: {shown}{more}')
+    for name, position in zip(names, positions):
+        i = index.get(name)
+        if i is None:
+            continue
+        value = float(position)
+        clamped = min(max(value, float(lower[i])), float(upper[i]))
+        if clamped != value:
+            warnings.append(
+                f'JointState: {name!r} = {value:.4f} rad is outside '
+                f'[{float(lower[i]):.4f}, {float(upper[i]):.4f}]; clamped to {clamped:.4f}')
+        values[name] = clamped
+    return values, warnings
+
+
+# -- MarkerArray -> obstacles ----------------------------------------------------------------
+
+
+def obstacle_name(key: ObstacleKey) -> str:
+    """Name the obstacle of marker (ns, id) as the core reports it: ``ns/id``."""
+    return f'{key[0]}/{key[1]}'
+
+
+def _marker_label(marker: Marker) -> str:
+    return f'marker {obstacle_name((marker.ns[:60], marker.id))!r}'
+
+
+def _orientation(marker: Marker, warnings: list[str]) -> tuple[float, float, float, float]:
+    o = marker.pose.orientation
+    quat = (float(o.x), float(o.y), float(o.z), float(o.w))
+    norm = math.sqrt(sum(v * v for v in quat))
+    # RViz 2 draws an all-zero quaternion (a default-constructed Pose) as the identity and
+    # normalizes others; do what the operator sees.
+    if norm == 0.0:
+        return (0.0, 0.0, 0.0, 1.0)
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        warnings.append(f'{_marker_label(marker)}: orientation of norm {norm:.4f} normalized')
+    return (quat[0] / norm, quat[1] / norm, quat[2] / norm, quat[3] / norm)
+
+
+def obstacle_from_marker(marker: Marker, world_frame: str) -> tuple[Obstacle, list[str]]:
+    """Convert an ADD/MODIFY marker to an obstacle, with warnings about approximations.
+
+    ``scale`` gives the dimensions: a CUBE's edge lengths; a SPHERE of diameter ``scale`` (an
+    ellipsoid is replaced by the sphere around it); a CYLINDER of diameter ``scale.x`` and
+    ``scale.y`` (the larger is used) and length ``scale.z``, along its local z as in RViz.
+    ``lifetime`` is ignored: an obstacle stays until deleted.
+
+    Raises:
+        InvalidInputError: wrong frame, unsupported type, non-finite pose, non-positive or
+            non-finite scale.
+
+    """
+    label = _marker_label(marker)
+    frame = marker.header.frame_id
+    if frame not in ('', world_frame):
+        raise InvalidInputError(
+            f'{label} ignored: frame_id {frame[:60]!r} is neither empty nor the world frame '
+            f'{world_frame!r} (the node has no tf)')
+    if marker.type not in SUPPORTED_MARKER_TYPES:
+        type_name = MARKER_TYPE_NAMES.get(marker.type, str(marker.type))
+        raise InvalidInputError(
+            f'{label} ignored: type {type_name} is not an obstacle; supported: '
+            f'{", ".join(SUPPORTED_MARKER_TYPES.values())}')
+    scale = (float(marker.scale.x), float(marker.scale.y), float(marker.scale.z))
+    if not all(math.isfinite(v) and v > 0.0 for v in scale):
+        raise InvalidInputError(
+            f'{label} ignored: scale must be positive and finite, got {scale}')
+    p = marker.pose.position
+    position = (float(p.x), float(p.y), float(p.z))
+    o = marker.pose.orientation
+    if not all(math.isfinite(v) for v in (*position, o.x, o.y, o.z, o.w)):
+        raise InvalidInputError(f'{label} ignored: pose has NaN or infinite values')
+    warnings: list[str] = []
+    orientation = _orientation(marker, warnings)
+    name = obstacle_name((marker.ns, marker.id))
+    if marker.type == Marker.CUBE:
+        shape, dimensions = 'box', scale
+    elif marker.type == Marker.SPHERE:
+        if max(scale) - min(scale) > 1e-9:
+            warnings.append(f'{label}: ellipsoid scale {scale} replaced by the sphere of '
+                            f'diameter {max(scale)} around it')
+        shape, dimensions = 'sphere', (max(scale) / 2.0,)
+    else:
+        if abs(scale[0] - scale[1]) > 1e-9:
+            warnings.append(f'{label}: elliptic cylinder scale {scale} replaced by the circular '
+                            f'cylinder of diameter {max(scale[:2])} around it')
+        shape, dimensions = 'cylinder', (max(scale[:2]) / 2.0, scale[2])
+    try:
+        obstacle = Obstacle(name=name, shape=shape,  # type: ignore[arg-type]
+                            dimensions=dimensions, position=position,
+                            orientation_xyzw=orientation)
+    except MpmError as exc:
+        raise InvalidInputError(f'{label} ignored: {exc}') from exc
+    return obstacle, warnings
+
+
+def apply_marker_array(
+    msg: MarkerArray, obstacles: Mapping[ObstacleKey, Obstacle], world_frame: str,
+    max_markers: int = MAX_MARKERS, max_obstacles: int = MAX_OBSTACLES,
+) -> tuple[dict[ObstacleKey, Obstacle], list[str]]:
+    """Apply a MarkerArray to an obstacle set with RViz 2 semantics, in array order.
+
+    * ADD (= MODIFY) creates or replaces the obstacle (ns, id).
+    * DELETE removes (ns, id) (nothing happens if it does not exist).
+    * DELETEALL removes every obstacle, or only those of its ``ns`` when that is not empty.
+
+    A marker that cannot be used is skipped with a warning and leaves the obstacle (ns, id) as
+    it was; only the first ``max_markers`` markers are read, and ADDs that would grow the set
+    beyond ``max_obstacles`` are refused.
+
+    Returns:
+        The new obstacle set (the input mapping is not modified) and the warnings.
+
+    """
+    result = dict(obstacles)
+    warnings: list[str] = []
+    markers = msg.markers
+    if len(markers) > max_markers:
+        warnings.append(f'MarkerArray of {len(markers)} markers: only the first {max_markers} '
+                        f'were read')
+        markers = markers[:max_markers]
+    refused_full = 0
+    for marker in markers:
+        key = (marker.ns, int(marker.id))
+        if marker.action == Marker.DELETEALL:
+            if marker.ns:
+                result = {k: v for k, v in result.items() if k[0] != marker.ns}
+            else:
+                result.clear()
+        elif marker.action == Marker.DELETE:
+            result.pop(key, None)
+        elif marker.action == Marker.ADD:
+            if key not in result and len(result) >= max_obstacles:
+                refused_full += 1
+                continue
+            try:
+                obstacle, notes = obstacle_from_marker(marker, world_frame)
+            except InvalidInputError as exc:
+                warnings.append(str(exc))
+                continue
+            warnings.extend(notes)
+            result[key] = obstacle
+        else:
+            warnings.append(f'{_marker_label(marker)} ignored: unknown action {marker.action} '
+                            f'(ADD/MODIFY=0, DELETE=2, DELETEALL=3)')
+    if refused_full:
+        warnings.append(f'{refused_full} new markers ignored: the node keeps at most '
+                        f'{max_obstacles} obstacles')
+    return result, warnings
+
+
+# -- robot_description -----------------------------------------------------------------------
+
+
+def _unsafe_resource(filename: str) -> str | None:
+    """Why a URDF resource path may point outside the package, or None when it cannot."""
+    if '\x00' in filename:
+        return 'contains a NUL byte'
+    if filename.startswith('package://'):
+        path = filename[len('package://'):]
+    elif '://' in filename:
+        return 'only package:// URIs and relative paths are allowed'
+    else:
+        path = filename
+    if path.startswith(('/', '\\', '~')) or (len(path) > 1 and path[1] == ':'):
+        return 'is an absolute path'
+    if any(part == '..' for part in path.replace('\\', '/').split('/')):
+        return "climbs out of its package with '..'"
+    return None
+
+
+def check_robot_description(text: str, max_bytes: int = MAX_ROBOT_DESCRIPTION_BYTES) -> None:
+    """Refuse a robot_description that is too large, not XML, or reads files outside a package.
+
+    Mesh and texture paths are checked before pinocchio sees the URDF: a robot_description comes
+    from the network, and an absolute or ``..`` path would make the node read any file.
+
+    Raises:
+        RobotModelError: the reason.
+
+    """
+    size = len(text.encode('utf-8', errors='surrogatepass'))
+    if size > max_bytes:
+        raise RobotModelError(
+            f'robot_description of {_size(size)} refused: larger than {_size(max_bytes)}')
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as exc:
+        raise RobotModelError(f'robot_description refused: not well-formed XML ({exc})') from exc
+    if root.tag != 'robot':
+        raise RobotModelError(
+            f'robot_description refused: the root element is <{root.tag[:40]}>, not <robot>')
+    for element in root.iter():
+        filename = element.get('filename')
+        if filename is None:
+            continue
+        reason = _unsafe_resource(filename)
+        if reason is not None:
+            raise RobotModelError(
+                f'robot_description refused: <{element.tag}> filename {filename[:80]!r} '
+                f'{reason}')
+
+
+# -- results -> messages ---------------------------------------------------------------------
+
+
+def _duration(seconds: int) -> Duration:
+    return Duration(sec=seconds, nanosec=0)
+
+
+def postures_to_trajectory(postures: Sequence[Posture], joint_names: Sequence[str],
+                           frame_id: str, stamp: Time) -> JointTrajectory:
+    """Build the ``~/postures`` message: one point per posture, best first.
+
+    Each point has the posture's joint ``positions`` (rad), its static joint torques as
+    ``effort`` (N·m) and ``time_from_start`` = its rank in seconds (1 for the best), so that the
+    points are strictly increasing in time as the message definition requires.
+    """
+    msg = JointTrajectory(header=Header(stamp=stamp, frame_id=frame_id),
+                          joint_names=list(joint_names))
+    for rank, posture in enumerate(postures, start=1):
+        msg.points.append(JointTrajectoryPoint(
+            positions=list(posture.positions), effort=list(posture.torques),
+            time_from_start=_duration(rank)))
+    return msg
+
+
+def _pose(posture: Posture) -> Pose:
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = posture.base_position
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = posture.base_orientation_xyzw
+    return pose
+
+
+def postures_to_pose_array(postures: Sequence[Posture], frame_id: str, stamp: Time) -> PoseArray:
+    """Build ``~/posture_base_poses``: each posture's floating-base pose, same order."""
+    return PoseArray(header=Header(stamp=stamp, frame_id=frame_id),
+                     poses=[_pose(p) for p in postures])
+
+
+def posture_to_joint_state(posture: Posture, stamp: Time, frame_id: str = '') -> JointState:
+    """Convert a posture to a JointState: positions (rad), static torques as ``effort``."""
+    return JointState(header=Header(stamp=stamp, frame_id=frame_id),
+                      name=list(posture.joint_names), position=list(posture.positions),
+                      effort=list(posture.torques))
+
+
+def _rounded(value: float | None, digits: int = 4) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return round(float(value), digits)
+
+
+def run_summary(result: RunResult, postures: Sequence[Posture], nominal: Posture,
+                obstacle_names: Sequence[str], nominal_overrides: int,
+                input_warnings: Sequence[str], budget_s: float) -> dict[str, Any]:
+    """Summarize a request for the service's ``message`` (a JSON object)."""
+    stats = result.stats
+    return {
+        'postures': len(postures),
+        'best_cost': _rounded(postures[0].cost, 3) if postures else None,
+        'costs': [_rounded(p.cost, 3) for p in postures],
+        'nominal_cost': _rounded(nominal.cost, 3),
+        'strategy': result.strategy,
+        'seed': result.seed,
+        'sigma_rad': _rounded(result.sigma),
+        'budget_s': budget_s,
+        'stop_reason': result.stop_reason,
+        'elapsed_s': _rounded(stats.elapsed_s),
+        'time_to_first_s': _rounded(stats.time_to_first_s),
+        'maximization_s': _rounded(stats.maximization_s),
+        'local_solves': stats.local_solves,
+        'converged': stats.converged,
+        'feasible': stats.feasible,
+        'distinct': stats.distinct,
+        'isolated': stats.isolated,
+        'dropped': stats.dropped,
+        'worker_failures': stats.worker_failures,
+        'workers': stats.workers,
+        'obstacles': list(obstacle_names),
+        'nominal_overrides': nominal_overrides,
+        'warnings': list(result.warnings),
+        'input_warnings': list(input_warnings),
+    }
+
+
+def to_json(document: Mapping[str, Any]) -> str:
+    """Compact JSON; non-finite numbers become null so any JSON parser reads it."""
+    def clean(value: Any) -> Any:
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, Mapping):
+            return {str(k): clean(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value]
+        return value
+    return json.dumps(clean(document), separators=(',', ':'), allow_nan=False)
+
+
+__all__ = [
+    'MAX_JOINT_NAMES', 'MAX_JOINT_STATE_BYTES', 'MAX_MARKER_ARRAY_BYTES', 'MAX_MARKERS',
+    'MAX_OBSTACLES', 'MAX_ROBOT_DESCRIPTION_BYTES', 'apply_marker_array',
+    'check_robot_description', 'deserialize_bounded', 'nominal_from_joint_state',
+    'obstacle_from_marker', 'obstacle_name', 'posture_to_joint_state', 'postures_to_pose_array',
+    'postures_to_trajectory', 'run_summary', 'to_json',
+]

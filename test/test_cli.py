@@ -1,0 +1,100 @@
+"""mpm-suggest: the default run, the JSON document, and every bad input of the issue."""
+
+import json
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from mpm_ros.cli import run
+from mpm_ros.robot import default_config_path, urdf_dir
+
+P_KEYS = {'cost', 'joint_names', 'positions', 'base_position', 'base_orientation_xyzw',
+          'torques', 'min_distance', 'com_margin', 'foot_errors'}
+
+
+def test_json_document_has_the_documented_fields(tmp_path, capsys):
+    out = tmp_path / 'run.json'
+    code = run(['--budget', '30', '--max-solves', '6', '--seed', '1', '--workers', '1',
+                '--json', str(out), '--quiet'])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    for key in ('robot', 'urdf', 'config', 'strategy', 'budget_s', 'seed', 'cost_mode',
+                'com_margin_required', 'stats', 'nominal', 'local_maximum', 'postures'):
+        assert key in doc
+    for key in ('local_solves', 'converged', 'feasible', 'distinct', 'elapsed_s',
+                'time_to_first_s', 'maximization_s'):
+        assert key in doc['stats']
+    assert doc['robot'] == 'WAREC-1' and doc['strategy'] == 'mpm'
+    assert doc['stats']['local_solves'] == 6
+    assert P_KEYS <= set(doc['nominal']) and P_KEYS <= set(doc['local_maximum'])
+    assert doc['postures'] and all(P_KEYS <= set(p) for p in doc['postures'])
+    assert len(doc['postures'][0]['positions']) == 28
+    costs = [p['cost'] for p in doc['postures']]
+    assert costs == sorted(costs)
+    printed = capsys.readouterr().out
+    assert 'distinct feasible postures' in printed
+
+
+def test_obstacle_option_and_gravity_mode(capsys):
+    code = run(['--strategy', 'nominal', '--budget', '30', '--max-solves', '3', '--seed', '2',
+                '--cost', 'gravity', '--workers', '1', '--quiet',
+                '--obstacle', 'box:0.5,0.6,0.9,0.1,0.1,1.0',
+                '--obstacle', 'sphere:0.6,-0.6,0.9,0.1',
+                '--obstacle', 'cylinder:-0.6,0.0,0.9,0.05,1.0'])
+    assert code in (0, 1)
+    assert 'nominal:' in capsys.readouterr().out
+
+
+def write(path: Path, text: str) -> str:
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.fixture
+def robot_copy(tmp_path):
+    for name in ('warec1.urdf', 'warec1.toml'):
+        shutil.copy(urdf_dir() / name, tmp_path / name)
+    return tmp_path
+
+
+@pytest.mark.parametrize('args_of, message', [
+    (lambda d: ['--urdf', str(d / 'missing.urdf')], 'URDF not found'),
+    (lambda d: ['--urdf', write(d / 'broken.urdf', '<robot name="x"><link')],
+     'not well-formed XML'),
+    (lambda d: ['--urdf', write(d / 'notrobot.urdf', '<html/>')], 'not <robot>'),
+    (lambda d: ['--config', str(d / 'none.toml')], 'robot config not found'),
+    (lambda d: ['--config', write(d / 'bad.toml', '[robot\nname=')], 'not valid TOML'),
+    (lambda d: ['--config', write(d / 'feet.toml', (d / 'warec1.toml').read_text().replace(
+        "frame = 'rl_sole'", "frame = 'left_foot'"))], "unknown foot frame 'left_foot'; valid"),
+    (lambda d: ['--budget', '0'], 'budget must be'),
+    (lambda d: ['--budget', '-3'], 'budget must be'),
+    (lambda d: ['--obstacle', 'box:0,0,nan,1,1,1'], '3 finite numbers'),
+    (lambda d: ['--obstacle', 'cone:0,0,0,1'], 'SHAPE one of'),
+    (lambda d: ['--obstacle', 'box:0.0,0.0,1.2,0.3,0.3,0.3'], 'in collision'),
+])
+def test_bad_input_is_one_clear_line_and_nonzero_exit(robot_copy, capsys, args_of, message):
+    code = run(args_of(robot_copy) + ['--quiet', '--budget', '1'] if '--budget' not in
+               args_of(robot_copy) else args_of(robot_copy) + ['--quiet'])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err
+    assert 'Traceback' not in err
+
+
+def test_nan_budget_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        run(['--budget', 'nan'])
+    assert exit_info.value.code == 2
+    assert 'not finite' in capsys.readouterr().err
+
+
+def test_console_script_runs_as_a_process_without_traceback():
+    proc = subprocess.run(
+        [sys.executable, '-m', 'mpm_ros.cli', '--config', str(default_config_path()),
+         '--urdf', '/nonexistent.urdf'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith('mpm-suggest: error: URDF not found')
+    assert 'Traceback' not in proc.stderr

@@ -1,0 +1,120 @@
+"""Strategies on the default robot and on plain functions: anytime, budgets, seeds, dedupe."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mpm_ros.errors import ConfigError
+from mpm_ros.generic import FunctionSpec
+from mpm_ros.minima import MinimaSet, Minimum
+from mpm_ros.problem import PostureSpec
+from mpm_ros.robot import default_config_path
+from mpm_ros.strategies import RunConfig, run_search, Search
+
+SPEC = PostureSpec(str(default_config_path()))
+
+
+def paper_counterexample(x):
+    """Two minima and no other critical point (the paper's note on its assumption)."""
+    return float((x[0] ** 2 - 1) ** 2 + (x[0] ** 2 * x[1] - x[0] - 1) ** 2)
+
+
+@pytest.fixture(scope='module')
+def search():
+    instance = Search()
+    yield instance
+    instance.close()
+
+
+@pytest.mark.parametrize('strategy', ['mpm', 'nominal', 'uniform'])
+def test_each_strategy_finds_rechecked_feasible_minima_on_the_robot(search, strategy):
+    seen = []
+    result = search.run(SPEC, RunConfig(strategy=strategy, budget_s=30.0, max_solves=12, seed=3),
+                        on_solve=lambda solve, minima, new: seen.append((solve, len(minima))))
+    assert result.stats.local_solves == 12
+    assert result.minima, f'{strategy} found no feasible minimum in 12 solves'
+    problem, _ = search.problem(SPEC)
+    costs = [m.cost for m in result.minima]
+    assert costs == sorted(costs)
+    for minimum in result.minima:
+        report = problem.check(minimum.x)
+        assert report.feasible
+        assert max(report.foot_position_errors) <= 1e-3
+        assert report.min_distance >= 0.0 and report.com_margin >= 0.0
+        assert minimum.cost == pytest.approx(problem.cost(minimum.x))
+    # Anytime: every feasible solve was streamed as it finished.
+    assert len(seen) == result.stats.feasible
+    assert (result.local_maximum is not None) == (strategy == 'mpm')
+    if strategy == 'mpm':
+        nominal_cost = problem.cost(result.nominal_x)
+        assert problem.cost(result.local_maximum.x) > nominal_cost
+
+
+def test_same_seed_same_postures_with_a_solve_limit(search):
+    config = RunConfig(strategy='nominal', budget_s=30.0, max_solves=4, seed=11)
+    first = search.run(SPEC, config)
+    second = search.run(SPEC, config)
+    assert [m.cost for m in first.minima] == pytest.approx([m.cost for m in second.minima])
+    other = search.run(SPEC, RunConfig(strategy='nominal', budget_s=30.0, max_solves=4, seed=12))
+    assert [m.cost for m in other.minima] != pytest.approx([m.cost for m in first.minima])
+
+
+def test_budget_ends_the_run_and_cuts_the_solve_in_flight(search):
+    result = search.run(SPEC, RunConfig(strategy='uniform', budget_s=0.3, seed=0))
+    assert result.stop_reason == 'budget'
+    assert result.stats.elapsed_s < 0.3 + 0.25
+
+
+def test_max_postures_stops_early(search):
+    result = search.run(SPEC, RunConfig(strategy='nominal', budget_s=30.0, max_postures=2,
+                                        seed=5))
+    assert result.stop_reason == 'max_postures'
+    assert len(result.minima) == 2
+
+
+def test_two_workers_share_the_work(search):
+    result = search.run(SPEC, RunConfig(strategy='mpm', budget_s=30.0, max_solves=8, seed=2,
+                                        workers=2))
+    assert result.stats.workers == 2 and result.stats.local_solves == 8
+    assert result.stats.worker_failures == 0
+    assert result.minima
+
+
+@pytest.mark.parametrize('strategy', ['mpm', 'nominal', 'uniform'])
+def test_generic_function_path_ends_sanely_on_the_paper_counterexample(strategy):
+    spec = FunctionSpec(cost=paper_counterexample, lower=(-3.0, -3.0), upper=(3.0, 3.0))
+    result = run_search(spec, RunConfig(strategy=strategy, budget_s=0.5, seed=1,
+                                        sigma=0.3))
+    assert result.stop_reason == 'budget'
+    assert 1 <= len(result.minima) <= 2
+    for minimum in result.minima:
+        assert minimum.cost < 1e-4
+        assert any(np.allclose(minimum.x, target, atol=1e-2) for target in ([-1, 0], [1, 2]))
+
+
+def test_lambda_cost_falls_back_to_one_worker_with_a_warning():
+    spec = FunctionSpec(cost=lambda x: float(x @ x), lower=(-1.0,), upper=(1.0,))
+    result = run_search(spec, RunConfig(strategy='nominal', budget_s=0.2, workers=2, seed=0))
+    assert result.stats.workers == 1
+    assert any('one worker' in w for w in result.warnings)
+    assert result.minima[0].x == pytest.approx([0.0], abs=1e-3)
+
+
+def test_dedupe_merges_points_along_a_flat_valley_and_keeps_the_cheaper():
+    flat = np.array([[1.0, 0.0]])
+    minima = MinimaSet(threshold=0.1, cost_resolution=1e-6)
+    assert minima.add(Minimum(np.zeros(2), np.zeros(2), 1.0, flat, 0))
+    assert not minima.add(Minimum(np.ones(2), np.array([0.8, 0.01]), 0.99, flat, 1))
+    assert minima.add(Minimum(np.ones(2), np.array([0.0, 0.5]), 1.0, np.zeros((0, 2)), 2))
+    best = minima.sorted()[0]
+    assert best.cost == 0.99 and best.hits == 2
+
+
+@pytest.mark.parametrize('bad', [dict(budget_s=0.0), dict(budget_s=-1.0),
+                                 dict(budget_s=math.inf), dict(budget_s=math.nan),
+                                 dict(strategy='random'), dict(workers=0),
+                                 dict(max_postures=0)])
+def test_impossible_run_configs_are_refused(bad):
+    with pytest.raises(ConfigError):
+        RunConfig(**bad)
