@@ -21,7 +21,7 @@ from mpm_ros.minima import Minimum
 from mpm_ros.obstacles import parse_obstacle
 from mpm_ros.problem import COST_MODES, PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import LocalSolve, RunConfig, RunResult, Search, STRATEGIES
+from mpm_ros.strategies import STRATEGIES, LocalSolve, RunConfig, RunResult, Search
 
 DEFAULT_BUDGET_S = 3.0
 

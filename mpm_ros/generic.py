@@ -85,7 +85,7 @@ class FunctionProblem:
 
     @property
     def tangent_dim(self) -> int:
-        """n."""
+        """N."""
         return int(self.lower.size)
 
     @property
@@ -103,7 +103,7 @@ class FunctionProblem:
         return self.lower - x, self.upper - x
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """x + dx projected into the box (the QP honours bounds only to its tolerance)."""
+        """X + dx projected into the box (the QP honours bounds only to its tolerance)."""
         return np.clip(x + dx, self.lower, self.upper)
 
     def cost(self, x: FloatArray) -> float:
@@ -167,7 +167,7 @@ class FunctionProblem:
         return x
 
     def perturb(self, x: FloatArray, sigma: float, rng: np.random.Generator) -> FloatArray:
-        """x + N(0, σ²) clamped into the box."""
+        """X + N(0, σ²) clamped into the box."""
         return np.clip(x + rng.normal(0.0, sigma, size=x.size), self.lower, self.upper)
 
     def sample_uniform(self, rng: np.random.Generator) -> FloatArray:

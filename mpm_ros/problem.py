@@ -28,19 +28,18 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 import logging
 import math
-import warnings
 from typing import Literal
+import warnings
 
 import coal
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from mpm_ros.errors import choices_message, ConfigError, InfeasibleNominalError, \
-    InvalidInputError
+from mpm_ros.errors import ConfigError, InfeasibleNominalError, InvalidInputError, choices_message
 from mpm_ros.minima import reduced_flat_directions
 from mpm_ros.obstacles import Obstacle
-from mpm_ros.robot import load_robot_config, RobotModel
+from mpm_ros.robot import RobotModel, load_robot_config
 from mpm_ros.sqp import Evaluation, Linearization
 
 FloatArray = npt.NDArray[np.float64]
@@ -360,7 +359,7 @@ class PostureProblem:
         return lower, upper
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """x ⊕ dx on the floating-base configuration manifold, joints kept within limits.
+        """X ⊕ dx on the floating-base configuration manifold, joints kept within limits.
 
         The QP honours the limits only to its tolerance; clipping is the exact projection.
         """
@@ -510,7 +509,7 @@ class PostureProblem:
         return candidates[keep], dist[keep], [results[i] for i in keep]
 
     def _collision_rows(self, jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
-        """margin − d_k − ∇d_k·dx <= 0 for the closest pairs (placements already updated)."""
+        """Margin − d_k − ∇d_k·dx <= 0 for the closest pairs (placements already updated)."""
         k_max = self.settings.max_active_pairs
         values = np.full(k_max, INACTIVE_ROW)
         jac = np.zeros((k_max, self.tangent_dim)) if jacobian else None
@@ -607,7 +606,7 @@ class PostureProblem:
         return x[7:]
 
     def perturb(self, x: FloatArray, sigma: float, rng: np.random.Generator) -> FloatArray:
-        """x with N(0, σ²) added to every joint (clamped into the limits), base unchanged."""
+        """X with N(0, σ²) added to every joint (clamped into the limits), base unchanged."""
         out = x.copy()
         out[7:] = np.clip(x[7:] + rng.normal(0.0, sigma, size=x.shape[0] - 7),
                           self.lower, self.upper)

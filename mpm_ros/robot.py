@@ -1,5 +1,7 @@
-"""Robot models: a URDF loaded into pinocchio with a floating base, coal collision geometry, and
-the small per-robot config (feet, sole rectangles, nominal posture, collision pairs to skip).
+"""Robot models: a URDF in pinocchio with a floating base, coal geometry, and a small config.
+
+The config holds what is specific to a robot: feet, sole rectangles, nominal posture, and the
+collision pairs to skip.
 
 A new robot needs a URDF and a TOML config beside it, no code. The config schema::
 
@@ -37,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from mpm_ros.errors import choices_message, RobotModelError
+from mpm_ros.errors import RobotModelError, choices_message
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -2,7 +2,7 @@
 
 The problem (see :class:`SqpProblem`) is
 
-    optimize  f(x)    subject to  h(x) = 0,  g(x) <= 0,  lower <= x <= upper (on bounded coordinates)
+    optimize  f(x)  subject to  h(x) = 0,  g(x) <= 0,  lower <= x <= upper (bounded coordinates)
 
 where x lives on a manifold (a floating base) and steps dx live in its tangent space. Each
 iteration convexifies at x_k and solves the QP over (dx, s⁺, s⁻, t)
@@ -116,7 +116,8 @@ class SqpSettings:
         constraint_tolerance: ‖violation‖∞ at which the constraints count as satisfied.
         regularization: δ added to the Hessian model's diagonal (and the whole model when
             maximizing), keeps the QP strictly convex.
-        violation_alarm: an accepted step whose violation exceeds this and grows raises μ.
+        violation_alarm: when maximizing, an accepted step whose violation exceeds this and
+            grows raises μ.
     """
 
     max_iterations: int = 60
@@ -321,7 +322,7 @@ class SqpSolver:
         deadline: float | None = None,
         should_stop: Callable[[], bool] | None = None,
     ) -> SqpResult:
-        """Run the SQP from x0, cut short at ``deadline`` (``time.monotonic()``) or ``should_stop``.
+        """Run the SQP from x0, cut short at ``deadline`` (monotonic clock) or ``should_stop``.
 
         Raises:
             ConfigError: when ``sense`` is not 'minimize' or 'maximize'.
@@ -407,8 +408,8 @@ class SqpSolver:
                     return self._result(x, lin.cost, np.inf, False, 'nonfinite',
                                         iterations, qp_failures, start)
                 violation = _violation(lin.eq, lin.ineq)
-                if violation > max(previous_violation, s.violation_alarm) and \
-                        penalty < s.max_penalty:
+                if sense == 'maximize' and penalty < s.max_penalty and \
+                        violation > max(previous_violation, s.violation_alarm):
                     # The cost is buying constraint violation (typical when maximizing): the
                     # penalty is below the multipliers, so raise it before drifting further.
                     penalty = min(penalty * s.penalty_growth, s.max_penalty)

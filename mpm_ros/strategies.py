@@ -28,7 +28,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from mpm_ros.errors import choices_message, ConfigError
+from mpm_ros.errors import ConfigError, choices_message
 from mpm_ros.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
 from mpm_ros.sqp import SqpProblem, SqpResult, SqpSettings, SqpSolver
 
@@ -56,7 +56,7 @@ class SearchProblem(SqpProblem, Protocol):
         """Coordinates compared between minima."""
 
     def perturb(self, x: FloatArray, sigma: float, rng: np.random.Generator) -> FloatArray:
-        """x + N(0, σ²) on the compared coordinates, kept within bounds."""
+        """X + N(0, σ²) on the compared coordinates, kept within bounds."""
 
     def sample_uniform(self, rng: np.random.Generator) -> FloatArray:
         """A uniform sample within the bounds."""
@@ -324,7 +324,7 @@ class WorkerPool:
     def close(self, timeout: float = 1.0) -> None:
         """Stop every worker: ask, then terminate, then kill; no orphans left."""
         self.stop.set()
-        for process, tasks in self._workers:
+        for _, tasks in self._workers:
             try:
                 tasks.put_nowait(None)
             except (ValueError, OSError, queue.Full):
@@ -413,7 +413,7 @@ class Search:
         problem, solver = self.problem(spec)
         solver.settings = config.sqp
         seed = config.seed if config.seed is not None else \
-            int(np.random.SeedSequence().entropy % (2 ** 63))
+            int(np.random.default_rng().integers(2 ** 62))
         sigma = config.effective_sigma
         warnings = list(problem.warnings)
         workers = config.effective_workers

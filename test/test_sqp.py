@@ -7,7 +7,7 @@ import pytest
 
 from mpm_ros.errors import ConfigError
 from mpm_ros.generic import FunctionSpec
-from mpm_ros.sqp import build_qp, Evaluation, Linearization, SqpSettings, SqpSolver
+from mpm_ros.sqp import Evaluation, Linearization, SqpSettings, SqpSolver, build_qp
 
 
 class Circle:

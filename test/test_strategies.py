@@ -10,7 +10,7 @@ from mpm_ros.generic import FunctionSpec
 from mpm_ros.minima import MinimaSet, Minimum
 from mpm_ros.problem import PostureSpec
 from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import RunConfig, run_search, Search
+from mpm_ros.strategies import RunConfig, Search, run_search
 
 SPEC = PostureSpec(str(default_config_path()))
 
