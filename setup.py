@@ -47,6 +47,7 @@ setup(
     entry_points={
         'console_scripts': [
             'mpm-suggest = mpm_ros.cli:main',
+            'mpm-speed = mpm_ros.speed:main',
         ],
     },
 )
