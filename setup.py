@@ -48,6 +48,7 @@ setup(
         'console_scripts': [
             'mpm-suggest = mpm_ros.cli:main',
             'mpm-speed = mpm_ros.speed:main',
+            'mpm_node = mpm_ros.node:main',
         ],
     },
 )

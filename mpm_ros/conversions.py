@@ -213,6 +213,7 @@ def obstacle_from_marker(marker: Marker, world_frame: str) -> tuple[Obstacle, li
     warnings: list[str] = []
     orientation = _orientation(marker, warnings)
     name = obstacle_name((marker.ns, marker.id))
+    dimensions: tuple[float, ...]
     if marker.type == Marker.CUBE:
         shape, dimensions = 'box', scale
     elif marker.type == Marker.SPHERE:

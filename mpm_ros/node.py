@@ -1,0 +1,632 @@
+"""The ``posture_suggester`` node: nominal posture and obstacles in, posture suggestions out.
+
+Subscriptions: ``nominal_joint_states`` (sensor_msgs/JointState), ``obstacles``
+(visualization_msgs/MarkerArray) and, with ``use_robot_description``, ``robot_description``
+(std_msgs/String, transient local). Services: ``~/suggest_postures`` and ``~/cancel``
+(std_srvs/Trigger). Publications (reliable, transient local, depth 1): ``~/postures``
+(trajectory_msgs/JointTrajectory), ``~/posture_base_poses`` (geometry_msgs/PoseArray),
+``~/nominal`` and ``~/local_maximum`` (sensor_msgs/JointState).
+
+The node is thin: message validation lives in :mod:`mpm_ros.conversions`, the search in
+:mod:`mpm_ros.strategies`. Subscriptions are raw so that oversized messages are refused before
+rclpy turns them into Python objects.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+import math
+import signal
+import sys
+import threading
+import time
+import traceback
+from typing import Any
+
+from geometry_msgs.msg import PoseArray
+import numpy as np
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from mpm_ros.conversions import (
+    MAX_JOINT_STATE_BYTES,
+    MAX_MARKER_ARRAY_BYTES,
+    MAX_ROBOT_DESCRIPTION_BYTES,
+    ObstacleKey,
+    apply_marker_array,
+    check_robot_description,
+    deserialize_bounded,
+    nominal_from_joint_state,
+    obstacle_name,
+    posture_to_joint_state,
+    postures_to_pose_array,
+    postures_to_trajectory,
+    run_summary,
+    to_json,
+)
+from mpm_ros.errors import InvalidInputError, MpmError
+from mpm_ros.minima import Minimum
+from mpm_ros.obstacles import Obstacle
+from mpm_ros.problem import COST_MODES, Posture, PostureProblem, PostureSpec, ProblemSettings
+from mpm_ros.robot import RobotModel, default_config_path, load_robot_config
+from mpm_ros.strategies import MAX_BUDGET_S, STRATEGIES, LocalSolve, RunConfig, Search
+
+NODE_NAME = 'posture_suggester'
+EXECUTOR_THREADS = 4  # a running request, a busy answer, the subscriptions, cancel
+MAX_TIME_BUDGET_S = min(600.0, MAX_BUDGET_S)
+MIN_TIME_BUDGET_S = 0.1
+MAX_WORKERS = 64
+MAX_STRING_PARAMETER = 4096
+INPUT_WARNINGS_KEPT = 20
+# Anytime republishing recomputes the whole message; at most this often keeps a long request
+# with many minima from spending its budget on messages.
+REPUBLISH_INTERVAL_S = 0.2
+SHUTDOWN_WAIT_S = 0.8
+SPIN_PERIOD_S = 0.1
+INPUT_TOPICS = ('nominal_joint_states', 'obstacles', 'robot_description')
+
+RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Volatile subscriptions match both volatile and transient-local publishers; a latched scene can
+# still be received by overriding durability (qos_overrides./obstacles.subscription.durability).
+JOINT_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE)
+# MarkerArrays are incremental (ADD here, DELETE there): a deep queue so a burst loses none.
+OBSTACLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                          reliability=ReliabilityPolicy.RELIABLE)
+ROBOT_DESCRIPTION_QOS = RESULT_QOS
+
+
+@dataclass(frozen=True)
+class _Declared:
+    """One parameter: default value, description, and range or choices."""
+
+    default: Any
+    description: str
+    choices: tuple[str, ...] = ()
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = False
+
+
+PARAMETERS: dict[str, _Declared] = {
+    'use_robot_description': _Declared(
+        False, 'Take the URDF from the robot_description topic instead of urdf_path (set at '
+        'start-up only).', read_only=True),
+    'robot_config': _Declared(
+        str(default_config_path()), 'Robot config (TOML: feet, soles, nominal posture, skipped '
+        'collision pairs); default: the shipped WAREC-1.'),
+    'urdf_path': _Declared('', "URDF file overriding the robot config's; empty: the config's."),
+    'world_frame': _Declared(
+        'world', 'Frame of the obstacles and of the published poses; markers in any other '
+        'non-empty frame are refused.'),
+    'time_budget': _Declared(2.0, 'Wall-clock budget of one ~/suggest_postures request, s.',
+                             low=MIN_TIME_BUDGET_S, high=MAX_TIME_BUDGET_S),
+    'strategy': _Declared('mpm', 'Search strategy.', choices=STRATEGIES),
+    'sigma_deg': _Declared(0.0, 'Perturbation standard deviation, degrees; 0: the strategy '
+                           'default (5 for mpm, 20 for nominal).', low=0.0, high=90.0),
+    'max_postures': _Declared(0, 'Stop a request after this many distinct postures; 0: no cap.',
+                              low=0, high=10000),
+    'seed': _Declared(-1, 'Seed of the start sequence; -1: a fresh one per request.',
+                      low=-1, high=2 ** 31 - 1),
+    'workers': _Declared(1, 'Processes solving (the node included); 0: every core.',
+                         low=0, high=MAX_WORKERS),
+    'cost': _Declared('contact', 'contact: feet wrenches chosen to minimize torques; '
+                      'gravity: generalized gravity only.', choices=COST_MODES),
+    'collision_margin': _Declared(0.01, 'Distance kept from obstacles and between links, m.',
+                                  low=0.0, high=0.5),
+    'com_margin': _Declared(0.02, 'Distance the COM projection keeps inside the support '
+                            'polygon, m.', low=0.0, high=0.5),
+    'self_collision': _Declared(True, 'Check robot-robot collision pairs.'),
+}
+
+
+def _descriptor(name: str, spec: _Declared) -> ParameterDescriptor:
+    constraints = f'one of: {", ".join(spec.choices)}' if spec.choices else ''
+    descriptor = ParameterDescriptor(name=name, description=spec.description,
+                                     additional_constraints=constraints,
+                                     read_only=spec.read_only)
+    if spec.low is not None and spec.high is not None:
+        if isinstance(spec.default, float):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+        else:
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    return descriptor
+
+
+def run_config(values: dict[str, Any]) -> RunConfig:
+    """The run of a request under parameter values (raises ConfigError when out of range)."""
+    return RunConfig(
+        strategy=values['strategy'], budget_s=float(values['time_budget']),
+        max_postures=values['max_postures'] or None,
+        sigma=math.radians(values['sigma_deg']) if values['sigma_deg'] > 0 else None,
+        seed=values['seed'] if values['seed'] >= 0 else None,
+        workers=values['workers'] or None)
+
+
+def problem_settings(values: dict[str, Any]) -> ProblemSettings:
+    """The problem settings under parameter values (raises ConfigError when out of range)."""
+    return ProblemSettings(cost=values['cost'], collision_margin=values['collision_margin'],
+                           com_margin=values['com_margin'],
+                           self_collision=values['self_collision'])
+
+
+class _AnytimePublisher:
+    """Publishes the minima found so far while a request runs, and once at its end."""
+
+    def __init__(self, node: PostureSuggester, problem: PostureProblem, frame_id: str) -> None:
+        self._node = node
+        self._problem = problem
+        self._frame_id = frame_id
+        # Minimum.solve_index is unique within a run, and a minimum's x never changes.
+        self._postures: dict[int, Posture] = {}
+        self._last_publish: float | None = None
+        self.published = 0
+        self.error: str | None = None
+
+    def postures(self, minima: Sequence[Minimum]) -> list[Posture]:
+        """The postures of the minima, computed once each."""
+        out = []
+        for minimum in minima:
+            posture = self._postures.get(minimum.solve_index)
+            if posture is None:
+                posture = self._problem.posture(minimum.x)
+                self._postures[minimum.solve_index] = posture
+            out.append(posture)
+        return out
+
+    def on_solve(self, solve: LocalSolve, minima: tuple[Minimum, ...], is_new: bool) -> None:
+        """Search callback: republish on a new minimum (throttled); never raises."""
+        if not is_new:
+            return
+        try:
+            postures = self.postures(minima)
+            now = time.monotonic()
+            if self._last_publish is not None and \
+                    now - self._last_publish < REPUBLISH_INTERVAL_S:
+                return
+            self._last_publish = now
+            self._node.publish_postures(postures, self._frame_id)
+            self.published += 1
+        except Exception as exc:  # noqa: BLE001 - an exception here would end the search
+            if self.error is None and self._node.context.ok():
+                self.error = f'anytime publication failed: {type(exc).__name__}: {exc}'
+                self._node.get_logger().error(self.error)
+
+    def finish(self, minima: Sequence[Minimum]) -> list[Posture]:
+        """Publish the final result; returns its postures."""
+        postures = self.postures(minima)
+        self._node.publish_postures(postures, self._frame_id)
+        self.published += 1
+        return postures
+
+
+class PostureSuggester(Node):
+    """The ROS 2 face of the posture search (module docstring)."""
+
+    def __init__(self, search: Search | None = None, **kwargs: Any) -> None:
+        """Declare parameters, load the robot, create the interfaces.
+
+        Args:
+            search: the search engine to use (and not close); by default the node owns one.
+            kwargs: passed to :class:`rclpy.node.Node` (e.g. ``parameter_overrides``,
+                ``context``).
+
+        Raises:
+            InvalidParameterValueException: a parameter override is out of range.
+            MpmError: the robot cannot be loaded.
+
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        self._search = search if search is not None else Search()
+        self._owns_search = search is None
+        self._run_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._cancel: threading.Event | None = None
+        self._closing = False
+        self._nominal: dict[str, float] = {}
+        self._obstacles: dict[ObstacleKey, Obstacle] = {}
+        self._robot_description: str | None = None
+        self._robot: RobotModel | None = None
+        self._input_warnings: deque[str] = deque(maxlen=INPUT_WARNINGS_KEPT)
+        self._values: dict[str, Any] = {name: p.default for name, p in PARAMETERS.items()}
+        self.requests_served = 0
+        self._received = dict.fromkeys(INPUT_TOPICS, 0)
+
+        self._declaring = True
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.declare_parameters('', [(name, p.default, _descriptor(name, p))
+                                     for name, p in PARAMETERS.items()])
+        self._declaring = False
+        if not self._values['use_robot_description']:
+            self._robot = self._load_robot(self._values)
+
+        inputs = MutuallyExclusiveCallbackGroup()
+        description_group = MutuallyExclusiveCallbackGroup()
+        # Reentrant: a second request must reach its callback to be told "busy" at once.
+        requests = ReentrantCallbackGroup()
+        cancels = MutuallyExclusiveCallbackGroup()
+        overrides = QoSOverridingOptions.with_default_policies()
+        self.create_subscription(JointState, 'nominal_joint_states', self._on_joint_state,
+                                 JOINT_STATE_QOS, callback_group=inputs, raw=True,
+                                 qos_overriding_options=overrides)
+        self.create_subscription(MarkerArray, 'obstacles', self._on_markers, OBSTACLE_QOS,
+                                 callback_group=inputs, raw=True,
+                                 qos_overriding_options=overrides)
+        if self._values['use_robot_description']:
+            self.create_subscription(String, 'robot_description', self._on_robot_description,
+                                     ROBOT_DESCRIPTION_QOS, callback_group=description_group,
+                                     raw=True)
+        self._postures_pub = self.create_publisher(JointTrajectory, '~/postures', RESULT_QOS)
+        self._poses_pub = self.create_publisher(PoseArray, '~/posture_base_poses', RESULT_QOS)
+        self._nominal_pub = self.create_publisher(JointState, '~/nominal', RESULT_QOS)
+        self._maximum_pub = self.create_publisher(JointState, '~/local_maximum', RESULT_QOS)
+        self.create_service(Trigger, '~/suggest_postures', self._on_suggest,
+                            callback_group=requests)
+        self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=cancels)
+        workers = run_config(self._values).effective_workers
+        if workers > 1:
+            # Spawn now, so the first request does not pay for interpreter start-ups.
+            self._search.pool.ensure(workers - 1)
+        robot_name = self._robot.config.name if self._robot else '(from robot_description)'
+        self.get_logger().info(
+            f'ready: robot {robot_name}, strategy {self._values["strategy"]}, '
+            f'budget {self._values["time_budget"]} s, {workers} worker(s)')
+
+    # -- state, for callers and tests -----------------------------------------------------
+
+    @property
+    def busy(self) -> bool:
+        """A request is running."""
+        return self._run_lock.locked()
+
+    @property
+    def search(self) -> Search:
+        """The search engine (its worker pool lists the worker processes)."""
+        return self._search
+
+    def obstacles(self) -> dict[ObstacleKey, Obstacle]:
+        """A copy of the current obstacles by (ns, id)."""
+        with self._state_lock:
+            return dict(self._obstacles)
+
+    def nominal_overrides(self) -> dict[str, float]:
+        """A copy of the joint values received on nominal_joint_states."""
+        with self._state_lock:
+            return dict(self._nominal)
+
+    def received(self) -> dict[str, int]:
+        """How many messages each input topic has delivered (used or refused)."""
+        with self._state_lock:
+            return dict(self._received)
+
+    def robot(self) -> RobotModel | None:
+        """The robot model in use (None while waiting for robot_description)."""
+        return self._robot
+
+    # -- parameters -----------------------------------------------------------------------
+
+    def _load_robot(self, values: dict[str, Any], urdf_xml: str | None = None) -> RobotModel:
+        spec = PostureSpec(config_path=values['robot_config'],
+                           urdf_path=values['urdf_path'] or None, urdf_xml=urdf_xml)
+        robot = spec.robot()
+        robot.nominal_configuration()  # the config's nominal names joints of this URDF
+        return robot
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        try:
+            return self._validate_parameters(parameters)
+        except Exception as exc:  # noqa: BLE001 - an exception would escape into rclpy
+            return SetParametersResult(successful=False,
+                                       reason=f'{type(exc).__name__}: {exc}')
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        merged = dict(self._values)
+        for parameter in parameters:
+            if parameter.name not in PARAMETERS:
+                continue  # qos_overrides.* and other read-only parameters rclpy declares
+            spec = PARAMETERS[parameter.name]
+            value = parameter.value
+            if isinstance(value, float) and not math.isfinite(value):
+                return SetParametersResult(
+                    successful=False, reason=f'{parameter.name} must be finite, got {value}')
+            if isinstance(value, str) and len(value) > MAX_STRING_PARAMETER:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{parameter.name} longer than {MAX_STRING_PARAMETER} characters')
+            if spec.choices and value not in spec.choices:
+                return SetParametersResult(
+                    successful=False, reason=f'unknown {parameter.name} {value!r}; valid: '
+                    f'{", ".join(spec.choices)}')
+            merged[parameter.name] = value
+        if not merged['world_frame']:
+            return SetParametersResult(successful=False, reason='world_frame must not be empty')
+        try:
+            run_config(merged)
+            problem_settings(merged)
+        except MpmError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        robot = self._robot
+        robot_changed = any(merged[k] != self._values[k] for k in ('robot_config', 'urdf_path'))
+        if robot_changed and not self._declaring:
+            try:
+                if merged['use_robot_description']:
+                    load_robot_config(merged['robot_config'])
+                    if self._robot_description is not None:
+                        robot = self._load_robot(merged, self._robot_description)
+                else:
+                    robot = self._load_robot(merged)
+            except MpmError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        with self._state_lock:
+            self._values = merged
+            self._robot = robot
+        return SetParametersResult(successful=True)
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def _input_warning(self, text: str) -> None:
+        with self._state_lock:
+            self._input_warnings.append(text)
+        # One site, throttled: a hostile publisher must not flood the log.
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+
+    def _guarded(self, what: str, work: Callable[[], None]) -> None:
+        try:
+            work()
+        except MpmError as exc:
+            self._input_warning(str(exc))
+        except Exception:  # noqa: BLE001 - a subscription callback must never kill the node
+            self.get_logger().error(f'{what} callback failed:\n{traceback.format_exc()}')
+        finally:
+            with self._state_lock:
+                self._received[what] += 1
+
+    def _on_joint_state(self, data: bytes) -> None:
+        def work() -> None:
+            msg = deserialize_bounded(data, JointState, MAX_JOINT_STATE_BYTES, 'JointState')
+            robot = self._robot
+            if robot is None:
+                raise InvalidInputError(
+                    'JointState ignored: no robot model yet (waiting for robot_description)')
+            values, warnings = nominal_from_joint_state(msg, robot.joint_names, robot.lower,
+                                                        robot.upper)
+            with self._state_lock:
+                self._nominal.update(values)
+            for warning in warnings:
+                self._input_warning(warning)
+        self._guarded('nominal_joint_states', work)
+
+    def _on_markers(self, data: bytes) -> None:
+        def work() -> None:
+            msg = deserialize_bounded(data, MarkerArray, MAX_MARKER_ARRAY_BYTES, 'MarkerArray')
+            with self._state_lock:
+                world_frame = self._values['world_frame']
+                current = self._obstacles
+            obstacles, warnings = apply_marker_array(msg, current, world_frame)
+            with self._state_lock:
+                self._obstacles = obstacles
+            for warning in warnings:
+                self._input_warning(warning)
+        self._guarded('obstacles', work)
+
+    def _on_robot_description(self, data: bytes) -> None:
+        def work() -> None:
+            # The string's own bytes plus the CDR length prefix and padding.
+            msg = deserialize_bounded(data, String, MAX_ROBOT_DESCRIPTION_BYTES + 16,
+                                      'robot_description')
+            check_robot_description(msg.data)
+            with self._state_lock:
+                values = dict(self._values)
+            robot = self._load_robot(values, msg.data)
+            with self._state_lock:
+                self._robot_description = msg.data
+                self._robot = robot
+            self.get_logger().info(
+                f'robot_description: {robot.config.name} config, {len(robot.joint_names)} '
+                f'joints')
+        self._guarded('robot_description', work)
+
+    # -- outputs --------------------------------------------------------------------------
+
+    def publish_postures(self, postures: Sequence[Posture], frame_id: str) -> None:
+        """Publish ``~/postures`` and ``~/posture_base_poses`` (best first)."""
+        stamp = self.get_clock().now().to_msg()
+        robot = self._robot
+        names = postures[0].joint_names if postures else (robot.joint_names if robot else ())
+        self._postures_pub.publish(postures_to_trajectory(postures, names, frame_id, stamp))
+        self._poses_pub.publish(postures_to_pose_array(postures, frame_id, stamp))
+
+    def _publish_joint_state(self, publisher: Any, posture: Posture, frame_id: str) -> None:
+        publisher.publish(posture_to_joint_state(posture, self.get_clock().now().to_msg(),
+                                                 frame_id))
+
+    # -- services -------------------------------------------------------------------------
+
+    def _on_suggest(self, request: Trigger.Request,
+                    response: Trigger.Response) -> Trigger.Response:
+        if not self._run_lock.acquire(blocking=False):
+            response.success = False
+            response.message = to_json({'error': 'busy: a request is already running; call '
+                                        '~/cancel to end it early'})
+            return response
+        try:
+            if self._closing:
+                ok, document = False, {'error': 'the node is shutting down'}
+            else:
+                cancel = threading.Event()
+                self._cancel = cancel
+                ok, document = self._suggest(cancel)
+        except Exception as exc:  # noqa: BLE001 - answer, never leave the caller hanging
+            if self._closing or not self.context.ok():
+                ok, document = False, {'error': 'the node is shutting down'}
+            else:
+                self.get_logger().error(f'request failed:\n{traceback.format_exc()}')
+                ok, document = False, {'error': f'internal error: {type(exc).__name__}: {exc}'}
+        finally:
+            self._cancel = None
+            self.requests_served += 1
+            self._run_lock.release()
+        response.success = ok
+        try:
+            response.message = to_json(document)
+        except (TypeError, ValueError) as exc:
+            response.success = False
+            response.message = to_json({'error': f'cannot encode the summary: {exc}'})
+        return response
+
+    def _suggest(self, cancel: threading.Event) -> tuple[bool, dict[str, Any]]:
+        with self._state_lock:
+            values = dict(self._values)
+            nominal = dict(self._nominal)
+            obstacles = dict(self._obstacles)
+            description = self._robot_description
+            robot = self._robot
+            input_warnings = list(self._input_warnings)
+            self._input_warnings.clear()
+            received = dict(self._received)
+        frame_id = values['world_frame']
+        if robot is None:
+            return False, {'error': 'no robot model yet: waiting for a message on '
+                           'robot_description', 'input_warnings': input_warnings}
+        known = set(robot.joint_names)
+        keys = sorted(obstacles)
+        spec = PostureSpec(
+            config_path=values['robot_config'], urdf_path=values['urdf_path'] or None,
+            urdf_xml=description if values['use_robot_description'] else None,
+            nominal_joints=tuple(sorted((k, v) for k, v in nominal.items() if k in known)),
+            obstacles=tuple(obstacles[k] for k in keys), settings=problem_settings(values))
+        config = run_config(values)
+        names = [obstacle_name(k) for k in keys]
+        try:
+            problem, _ = self._search.problem(spec)
+        except MpmError as exc:
+            # Suggestions made before this input may collide with it: withdraw them.
+            self.publish_postures([], frame_id)
+            return False, {'error': f'unusable input: {exc}', 'obstacles': names,
+                           'input_warnings': input_warnings}
+        nominal_posture = problem.posture(problem.nominal_x)
+        self._publish_joint_state(self._nominal_pub, nominal_posture, frame_id)
+        anytime = _AnytimePublisher(self, problem, frame_id)
+        result = self._search.run(spec, config, on_solve=anytime.on_solve, cancel=cancel)
+        postures = anytime.finish(result.minima)
+        maximum = result.local_maximum
+        if maximum is not None and np.all(np.isfinite(maximum.x)):
+            self._publish_joint_state(self._maximum_pub, problem.posture(maximum.x), frame_id)
+        document = run_summary(result, postures, nominal_posture, names, len(spec.nominal_joints),
+                               input_warnings, config.budget_s)
+        document['inputs_received'] = received
+        if anytime.error is not None:
+            document['warnings'].append(anytime.error)
+        document['warnings'] = document['warnings'][:INPUT_WARNINGS_KEPT]
+        if not postures:
+            document = {'error': f'no feasible posture found in {result.stats.elapsed_s:.2f} s '
+                        f'({result.stats.local_solves} local solves, stopped by '
+                        f'{result.stop_reason})', **document}
+            return False, document
+        return True, document
+
+    def _on_cancel(self, request: Trigger.Request,
+                   response: Trigger.Response) -> Trigger.Response:
+        cancel = self._cancel
+        if cancel is None:
+            response.success = False
+            response.message = 'no request is running'
+        else:
+            cancel.set()
+            response.success = True
+            response.message = 'cancelling: the running request returns what it has found'
+        return response
+
+    # -- shutdown -------------------------------------------------------------------------
+
+    def close(self, timeout: float = SHUTDOWN_WAIT_S) -> None:
+        """Cancel a running request, wait for it briefly, stop the worker processes."""
+        self._closing = True
+        cancel = self._cancel
+        if cancel is not None:
+            cancel.set()
+        acquired = self._run_lock.acquire(timeout=timeout)
+        try:
+            if self._owns_search:
+                self._search.close()
+        finally:
+            if acquired:
+                self._run_lock.release()
+
+
+def _take_sigint() -> threading.Event:
+    """Receive SIGINT in a thread of ours rather than through a handler.
+
+    OSQP swaps in its own SIGINT handler for the length of every QP solve, so a Ctrl-C during a
+    request would only abort one QP and never reach rclpy. Blocked in every thread (those
+    created later inherit the mask, worker processes too), SIGINT stays pending until
+    ``sigwait`` takes it here. SIGTERM is left to rclpy's handler.
+    """
+    requested = threading.Event()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def wait() -> None:
+        signal.sigwait({signal.SIGINT})
+        requested.set()
+
+    threading.Thread(target=wait, name='sigint', daemon=True).start()
+    return requested
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until SIGINT/SIGTERM; returns the exit status."""
+    stop = _take_sigint() if threading.current_thread() is threading.main_thread() else \
+        threading.Event()
+    rclpy.init(args=args)
+    node: PostureSuggester | None = None
+    executor: MultiThreadedExecutor | None = None
+    status = 0
+    try:
+        node = PostureSuggester()
+        executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
+        executor.add_node(node)
+        # Not executor.spin(): rclpy's signal handler can wake a waiting executor before it
+        # shuts the context down, and spin() then waits forever (seen with a request running).
+        while node.context.ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (MpmError, InvalidParameterValueException) as exc:
+        print(f'{NODE_NAME}: cannot start: {exc}', file=sys.stderr)
+        status = 1
+    finally:
+        if node is not None:
+            node.close()
+        if executor is not None:
+            executor.shutdown(timeout_sec=SHUTDOWN_WAIT_S)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())

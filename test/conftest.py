@@ -1,0 +1,33 @@
+"""Session-wide ROS 2 isolation: a private domain on the loopback, and a writable home.
+
+Set before any test module imports rclpy, and inherited by every node the tests start in a
+subprocess (they pass ``dict(os.environ, ...)``), so concurrent test runs on one machine never
+discover each other's nodes.
+"""
+
+from contextlib import ExitStack
+import os
+from pathlib import Path
+import tempfile
+
+from domain_coordinator import domain_id
+import pytest
+
+_reservation = ExitStack()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Reserve a ROS domain for the whole session and point logs at a writable directory."""
+    # The reservation is a bound local TCP port: held until the session ends.
+    os.environ['ROS_DOMAIN_ID'] = str(_reservation.enter_context(domain_id()))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    scratch = Path(tempfile.mkdtemp(prefix='mpm_ros_test_'))
+    if not os.environ.get('HOME') or not os.path.isdir(os.environ['HOME']):
+        os.environ['HOME'] = str(scratch)
+    os.environ.setdefault('ROS_LOG_DIR', str(scratch / 'ros_log'))
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Release the domain."""
+    _reservation.close()

@@ -1,0 +1,156 @@
+"""A client of the posture_suggester node for tests: publishers, service calls, collectors.
+
+The client node is spun by an executor the caller owns (in a background thread), so every
+helper here blocks by polling, with timeouts of at least 5 s where discovery is involved.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+import json
+import threading
+import time
+from typing import Any
+
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mpm_ros.robot import default_config_path, load_robot_config
+
+DISCOVERY_TIMEOUT_S = 15.0
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE)
+NOMINAL = dict(load_robot_config(default_config_path()).nominal_joints)
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    """Poll until ``predicate()``; fail the test with ``what`` on timeout."""
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(0.01)
+
+
+def wait_future(future: Future, timeout: float, what: str) -> Any:
+    """The result of a future completed by another thread's executor."""
+    wait_until(future.done, timeout, what)
+    return future.result()
+
+
+class Collector:
+    """Every message of a topic, with its arrival time (monotonic)."""
+
+    def __init__(self, node: rclpy.node.Node, msg_type: type, topic: str,
+                 qos: QoSProfile = LATCHED) -> None:
+        self._lock = threading.Lock()
+        self.items: list[tuple[float, Any]] = []
+        self.subscription = node.create_subscription(msg_type, topic, self._on_msg, qos)
+
+    def _on_msg(self, msg: Any) -> None:
+        with self._lock:
+            self.items.append((time.monotonic(), msg))
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self.items)
+
+    def since(self, index: int) -> list[tuple[float, Any]]:
+        with self._lock:
+            return list(self.items[index:])
+
+    def last(self) -> Any:
+        with self._lock:
+            return self.items[-1][1] if self.items else None
+
+    def wait(self, count: int, timeout: float = DISCOVERY_TIMEOUT_S) -> Any:
+        wait_until(lambda: self.count() >= count, timeout, f'{count} messages')
+        return self.last()
+
+
+def marker(ns: str = 'scene', id_: int = 0, type_: int = Marker.CUBE,
+           action: int = Marker.ADD, scale: tuple[float, float, float] = (0.2, 0.2, 0.2),
+           position: tuple[float, float, float] = (1.5, 0.0, 0.5),
+           frame: str = 'world') -> Marker:
+    """A marker; the default is a small cube well away from the robot."""
+    m = Marker(ns=ns, id=id_, type=type_, action=action)
+    m.header.frame_id = frame
+    m.scale.x, m.scale.y, m.scale.z = scale
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = position
+    m.pose.orientation.w = 1.0
+    return m
+
+
+class Client:
+    """Publishers and clients of one posture_suggester node."""
+
+    def __init__(self, context: Context, target: str = '/posture_suggester',
+                 topic_prefix: str = '/', name: str = 'test_client') -> None:
+        self.node = rclpy.create_node(name, context=context)
+        self.target = target
+        self.suggest_client = self.node.create_client(Trigger, f'{target}/suggest_postures')
+        self.cancel_client = self.node.create_client(Trigger, f'{target}/cancel')
+        self.joint_pub = self.node.create_publisher(
+            JointState, f'{topic_prefix}nominal_joint_states', RELIABLE)
+        self.marker_pub = self.node.create_publisher(
+            MarkerArray, f'{topic_prefix}obstacles', RELIABLE)
+        self.description_pub = self.node.create_publisher(
+            String, f'{topic_prefix}robot_description',
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.parameters = AsyncParameterClient(self.node, target)
+        self.postures = Collector(self.node, JointTrajectory, f'{target}/postures')
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
+
+    def wait_ready(self, timeout: float = DISCOVERY_TIMEOUT_S) -> None:
+        """Wait for both services and for the node's subscriptions to match our publishers."""
+        for client in (self.suggest_client, self.cancel_client):
+            assert client.wait_for_service(timeout_sec=timeout), f'{client.srv_name} missing'
+        for pub in (self.joint_pub, self.marker_pub):
+            wait_until(lambda p=pub: p.get_subscription_count() > 0, timeout,
+                       f'a subscriber on {pub.topic_name}')
+        wait_until(lambda: self.postures.subscription.get_publisher_count() > 0, timeout,
+                   'the ~/postures publisher')
+
+    def call_async(self, client_name: str = 'suggest') -> Future:
+        client = self.suggest_client if client_name == 'suggest' else self.cancel_client
+        return client.call_async(Trigger.Request())
+
+    def call(self, client_name: str = 'suggest', timeout: float = 60.0) -> Trigger.Response:
+        return wait_future(self.call_async(client_name), timeout, f'{client_name} response')
+
+    def suggest(self, timeout: float = 60.0) -> tuple[Trigger.Response, dict[str, Any]]:
+        """Call ~/suggest_postures; the response and its decoded JSON message."""
+        response = self.call('suggest', timeout)
+        return response, json.loads(response.message)
+
+    def set_parameters(self, **values: Any) -> list[SetParametersResult]:
+        params = [Parameter(k, value=v) for k, v in values.items()]
+        future = self.parameters.set_parameters(params)
+        return list(wait_future(future, DISCOVERY_TIMEOUT_S, 'set_parameters').results)
+
+    def get_parameter(self, name: str) -> ParameterMsg:
+        future = self.parameters.get_parameters([name])
+        return wait_future(future, DISCOVERY_TIMEOUT_S, 'get_parameters').values[0]
+
+    def publish_joints(self, names: list[str], positions: list[float]) -> None:
+        self.joint_pub.publish(JointState(name=names, position=positions))
+
+    def publish_markers(self, *markers: Marker) -> None:
+        self.marker_pub.publish(MarkerArray(markers=list(markers)))

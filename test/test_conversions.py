@@ -1,0 +1,328 @@
+"""Message <-> core conversions and input validation, without a ROS graph."""
+
+import json
+import math
+from pathlib import Path
+
+from builtin_interfaces.msg import Time
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mpm_ros.conversions import (
+    MAX_MARKERS,
+    apply_marker_array,
+    check_robot_description,
+    deserialize_bounded,
+    nominal_from_joint_state,
+    obstacle_from_marker,
+    posture_to_joint_state,
+    postures_to_pose_array,
+    postures_to_trajectory,
+    to_json,
+)
+from mpm_ros.errors import InvalidInputError, RobotModelError
+from mpm_ros.obstacles import Obstacle
+from mpm_ros.problem import Posture
+from mpm_ros.robot import default_config_path
+
+NAMES = ('a', 'b', 'c')
+LOWER = np.array([-1.0, -2.0, 0.0])
+UPPER = np.array([1.0, 2.0, 3.0])
+WARECI_URDF = (Path(default_config_path()).parent / 'warec1.urdf').read_text()
+
+
+def joint_state(names, positions):
+    return JointState(name=list(names), position=[float(p) for p in positions])
+
+
+def marker(ns='scene', id_=0, type_=Marker.CUBE, action=Marker.ADD, scale=(0.1, 0.2, 0.3),
+           position=(1.0, 2.0, 3.0), orientation=(0.0, 0.0, 0.0, 1.0), frame='world'):
+    m = Marker(ns=ns, id=id_, type=type_, action=action)
+    m.header.frame_id = frame
+    m.scale.x, m.scale.y, m.scale.z = scale
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = position
+    o = m.pose.orientation
+    o.x, o.y, o.z, o.w = orientation
+    return m
+
+
+def apply(markers, obstacles=None, **kwargs):
+    return apply_marker_array(MarkerArray(markers=list(markers)), obstacles or {}, 'world',
+                              **kwargs)
+
+
+# -- JointState ----------------------------------------------------------------------------
+
+
+def test_joint_state_matched_by_name_in_any_order():
+    values, warnings = nominal_from_joint_state(joint_state(['c', 'a'], [2.5, -0.5]), NAMES,
+                                                LOWER, UPPER)
+    assert values == {'c': 2.5, 'a': -0.5}
+    assert warnings == []
+
+
+def test_joint_state_unknown_names_warned_and_ignored():
+    values, warnings = nominal_from_joint_state(joint_state(['a', 'zz', 'yy'], [0.1, 1, 2]),
+                                                NAMES, LOWER, UPPER)
+    assert values == {'a': 0.1}
+    assert len(warnings) == 1 and "'zz'" in warnings[0] and "'yy'" in warnings[0]
+
+
+def test_joint_state_outside_limits_clamped_with_warning():
+    values, warnings = nominal_from_joint_state(joint_state(['a', 'c'], [5.0, -1.0]), NAMES,
+                                                LOWER, UPPER)
+    assert values == {'a': 1.0, 'c': 0.0}
+    assert len(warnings) == 2 and all('clamped' in w for w in warnings)
+
+
+@pytest.mark.parametrize('names, positions, reason', [
+    (['a', 'b'], [0.0], '2 names but 1 positions'),
+    (['a'], [0.0, 1.0], '1 names but 2 positions'),
+    ([], [0.0], '0 names but 1 positions'),
+    (['a', 'b'], [0.0, math.nan], 'non-finite'),
+    (['a'], [math.inf], 'non-finite'),
+    (['a', 'a'], [0.0, 0.1], 'duplicate'),
+])
+def test_joint_state_refused_as_a_whole(names, positions, reason):
+    with pytest.raises(InvalidInputError, match=reason):
+        nominal_from_joint_state(joint_state(names, positions), NAMES, LOWER, UPPER)
+
+
+def test_joint_state_name_count_capped():
+    names = [f'j{i}' for i in range(11)]
+    with pytest.raises(InvalidInputError, match='11 names'):
+        nominal_from_joint_state(joint_state(names, [0.0] * 11), NAMES, LOWER, UPPER,
+                                 max_names=10)
+
+
+def test_empty_joint_state_changes_nothing():
+    assert nominal_from_joint_state(JointState(), NAMES, LOWER, UPPER) == ({}, [])
+
+
+# -- raw messages --------------------------------------------------------------------------
+
+
+def test_deserialize_bounded_round_trip_and_refusals():
+    msg = joint_state(['a'], [0.5])
+    data = serialize_message(msg)
+    assert deserialize_bounded(data, JointState, len(data), 'JointState').name == ['a']
+    with pytest.raises(InvalidInputError, match='larger than'):
+        deserialize_bounded(data, JointState, len(data) - 1, 'JointState')
+    with pytest.raises(InvalidInputError, match='cannot deserialize'):
+        deserialize_bounded(data[:9], JointState, 1000, 'JointState')
+
+
+# -- markers -------------------------------------------------------------------------------
+
+
+def test_cube_sphere_cylinder_dimensions_from_scale():
+    cube, _ = obstacle_from_marker(marker(type_=Marker.CUBE, scale=(0.1, 0.2, 0.3)), 'world')
+    assert (cube.shape, cube.dimensions, cube.position) == ('box', (0.1, 0.2, 0.3),
+                                                            (1.0, 2.0, 3.0))
+    sphere, warnings = obstacle_from_marker(marker(type_=Marker.SPHERE, scale=(0.4,) * 3),
+                                            'world')
+    assert (sphere.shape, sphere.dimensions, warnings) == ('sphere', (0.2,), [])
+    cylinder, warnings = obstacle_from_marker(
+        marker(type_=Marker.CYLINDER, scale=(0.2, 0.2, 1.5)), 'world')
+    assert (cylinder.shape, cylinder.dimensions, warnings) == ('cylinder', (0.1, 1.5), [])
+    assert cube.name == 'scene/0'
+
+
+def test_ellipsoids_replaced_by_enclosing_shapes_with_warning():
+    sphere, warnings = obstacle_from_marker(
+        marker(type_=Marker.SPHERE, scale=(0.2, 0.6, 0.4)), 'world')
+    assert sphere.dimensions == (0.3,) and 'ellipsoid' in warnings[0]
+    cylinder, warnings = obstacle_from_marker(
+        marker(type_=Marker.CYLINDER, scale=(0.2, 0.4, 1.0)), 'world')
+    assert cylinder.dimensions == (0.2, 1.0) and 'elliptic' in warnings[0]
+
+
+def test_orientation_zero_is_identity_and_others_normalized():
+    ob, warnings = obstacle_from_marker(marker(orientation=(0.0, 0.0, 0.0, 0.0)), 'world')
+    assert ob.orientation_xyzw == (0.0, 0.0, 0.0, 1.0) and warnings == []
+    ob, warnings = obstacle_from_marker(marker(orientation=(0.0, 0.0, 2.0, 0.0)), 'world')
+    assert ob.orientation_xyzw == (0.0, 0.0, 1.0, 0.0) and 'normalized' in warnings[0]
+
+
+def test_empty_frame_means_world_and_other_frames_are_refused():
+    obstacle_from_marker(marker(frame=''), 'world')
+    obstacle_from_marker(marker(frame='map'), 'map')
+    with pytest.raises(InvalidInputError, match="frame_id 'base_link'"):
+        obstacle_from_marker(marker(frame='base_link'), 'world')
+
+
+@pytest.mark.parametrize('kwargs, reason', [
+    ({'type_': Marker.ARROW}, 'type ARROW is not an obstacle'),
+    ({'type_': Marker.MESH_RESOURCE}, 'MESH_RESOURCE'),
+    ({'type_': 77}, 'type 77'),
+    ({'scale': (0.0, 0.1, 0.1)}, 'positive and finite'),
+    ({'scale': (-0.1, 0.1, 0.1)}, 'positive and finite'),
+    ({'scale': (math.nan, 0.1, 0.1)}, 'positive and finite'),
+    ({'scale': (0.1, math.inf, 0.1)}, 'positive and finite'),
+    ({'scale': (1e3, 1.0, 1.0)}, 'size_x must be in'),
+    ({'position': (math.nan, 0.0, 0.0)}, 'NaN or infinite'),
+    ({'orientation': (0.0, math.inf, 0.0, 1.0)}, 'NaN or infinite'),
+])
+def test_unusable_markers_refused(kwargs, reason):
+    with pytest.raises(InvalidInputError, match=reason):
+        obstacle_from_marker(marker(**kwargs), 'world')
+
+
+def test_add_modify_delete_by_ns_and_id():
+    obstacles, _ = apply([marker('a', 1), marker('a', 2), marker('b', 1)])
+    assert sorted(obstacles) == [('a', 1), ('a', 2), ('b', 1)]
+    assert Marker.MODIFY == Marker.ADD
+    obstacles, _ = apply([marker('a', 1, position=(0.0, 0.0, 9.0))], obstacles)
+    assert obstacles[('a', 1)].position == (0.0, 0.0, 9.0)
+    obstacles, _ = apply([marker('a', 2, action=Marker.DELETE),
+                          marker('zz', 5, action=Marker.DELETE)], obstacles)
+    assert sorted(obstacles) == [('a', 1), ('b', 1)]
+
+
+def test_deleteall_clears_everything_or_one_namespace_in_array_order():
+    start, _ = apply([marker('a', 1), marker('a', 2), marker('b', 1)])
+    only_b, _ = apply([marker('a', action=Marker.DELETEALL)], start)
+    assert sorted(only_b) == [('b', 1)]
+    replaced, _ = apply([marker('', action=Marker.DELETEALL), marker('c', 7)], start)
+    assert sorted(replaced) == [('c', 7)]
+    assert sorted(start) == [('a', 1), ('a', 2), ('b', 1)], 'the input must not be modified'
+
+
+def test_bad_marker_skipped_others_applied_and_existing_kept():
+    start, _ = apply([marker('a', 1)])
+    obstacles, warnings = apply([marker('a', 1, scale=(0.0, 1.0, 1.0)), marker('a', 2),
+                                 marker('a', 3, action=9)], start)
+    assert obstacles[('a', 1)] == start[('a', 1)]
+    assert sorted(obstacles) == [('a', 1), ('a', 2)]
+    assert len(warnings) == 2 and 'unknown action 9' in warnings[1]
+
+
+def test_marker_count_and_obstacle_count_capped():
+    many = [marker('m', i) for i in range(MAX_MARKERS + 5)]
+    obstacles, warnings = apply(many)
+    assert len(obstacles) == MAX_MARKERS
+    assert 'only the first' in warnings[0]
+    obstacles, warnings = apply([marker('n', i) for i in range(5)], {}, max_obstacles=3)
+    assert len(obstacles) == 3 and '2 new markers ignored' in warnings[-1]
+    # Replacing an existing obstacle is always allowed.
+    obstacles, warnings = apply([marker('n', 0, position=(0.0, 0.0, 0.0))], obstacles,
+                                max_obstacles=3)
+    assert obstacles[('n', 0)].position == (0.0, 0.0, 0.0) and warnings == []
+
+
+finite = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@st.composite
+def any_marker(draw):
+    return marker(ns=draw(st.sampled_from(['', 'a', 'b'])), id_=draw(st.integers(-3, 3)),
+                  type_=draw(st.integers(0, 12)), action=draw(st.integers(0, 4)),
+                  scale=tuple(draw(finite) for _ in range(3)),
+                  position=tuple(draw(finite) for _ in range(3)),
+                  orientation=tuple(draw(finite) for _ in range(4)),
+                  frame=draw(st.sampled_from(['', 'world', 'map'])))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(any_marker(), max_size=8))
+def test_random_markers_never_raise_and_only_store_valid_obstacles(markers):
+    obstacles, warnings = apply(markers, max_obstacles=4)
+    assert len(obstacles) <= 4
+    for (ns, id_), ob in obstacles.items():
+        assert isinstance(ob, Obstacle) and ob.name == f'{ns}/{id_}'
+        assert all(math.isfinite(v) and v > 0 for v in ob.dimensions)
+        assert abs(math.hypot(*ob.orientation_xyzw) - 1.0) < 1e-9
+    assert all(isinstance(w, str) for w in warnings)
+
+
+# -- robot_description ---------------------------------------------------------------------
+
+
+def test_shipped_urdf_is_accepted():
+    check_robot_description(WARECI_URDF)
+
+
+@pytest.mark.parametrize('text, reason', [
+    ('<robot name="r"><link name="a"', 'not well-formed'),
+    ('not xml at all', 'not well-formed'),
+    ('<sdf><link name="a"/></sdf>', 'root element is <sdf>'),
+])
+def test_malformed_robot_description_refused(text, reason):
+    with pytest.raises(RobotModelError, match=reason):
+        check_robot_description(text)
+
+
+def test_oversized_robot_description_refused():
+    with pytest.raises(RobotModelError, match='larger than'):
+        check_robot_description('<robot>' + ' ' * 2000 + '</robot>', max_bytes=1000)
+
+
+@pytest.mark.parametrize('filename, reason', [
+    ('/etc/passwd', 'absolute path'),
+    ('file:///etc/passwd', 'only package://'),
+    ('http://example.com/m.stl', 'only package://'),
+    ('package://mpm_ros/../../etc/passwd', "'..'"),
+    ('meshes/../../secret.stl', "'..'"),
+    ('C:/meshes/a.stl', 'absolute path'),
+])
+def test_mesh_paths_outside_the_package_refused(filename, reason):
+    text = (f'<robot name="r"><link name="a"><collision><geometry><mesh filename="{filename}"/>'
+            '</geometry></collision></link></robot>')
+    with pytest.raises(RobotModelError, match=reason):
+        check_robot_description(text)
+
+
+def test_mesh_paths_inside_a_package_accepted():
+    check_robot_description('<robot name="r"><link name="a"><visual><geometry>'
+                            '<mesh filename="package://pkg/meshes/a.stl"/></geometry></visual>'
+                            '<collision><geometry><mesh filename="meshes/b.stl"/></geometry>'
+                            '</collision></link></robot>')
+
+
+def test_robot_description_message_cap_checked_before_deserializing():
+    data = serialize_message(String(data='x' * 5000))
+    with pytest.raises(InvalidInputError, match='larger than'):
+        deserialize_bounded(data, String, 4096, 'robot_description')
+
+
+# -- results -------------------------------------------------------------------------------
+
+
+def posture(cost, offset):
+    return Posture(cost=cost, joint_names=NAMES, positions=(offset, 0.2, 0.3),
+                   base_position=(0.0, 0.1, 1.0), base_orientation_xyzw=(0.0, 0.0, 0.6, 0.8),
+                   torques=(1.0, -2.0, 3.0), min_distance=0.05, com_margin=0.02,
+                   foot_errors=((0.0, 0.0), (0.0, 0.0)), feasible=True)
+
+
+def test_postures_to_trajectory_ranks_positions_efforts():
+    stamp = Time(sec=5, nanosec=7)
+    msg = postures_to_trajectory([posture(1.0, 0.1), posture(2.0, 0.4)], NAMES, 'world', stamp)
+    assert msg.joint_names == list(NAMES) and msg.header.frame_id == 'world'
+    assert msg.header.stamp == stamp
+    assert [p.time_from_start.sec for p in msg.points] == [1, 2]
+    assert list(msg.points[1].positions) == [0.4, 0.2, 0.3]
+    assert list(msg.points[0].effort) == [1.0, -2.0, 3.0]
+    assert not postures_to_trajectory([], NAMES, 'world', stamp).points
+
+
+def test_postures_to_pose_array_and_joint_state():
+    stamp = Time(sec=1)
+    poses = postures_to_pose_array([posture(1.0, 0.1)], 'world', stamp)
+    pose = poses.poses[0]
+    assert (pose.position.x, pose.position.y, pose.position.z) == (0.0, 0.1, 1.0)
+    assert (pose.orientation.z, pose.orientation.w) == (0.6, 0.8)
+    state = posture_to_joint_state(posture(1.0, 0.1), stamp, 'world')
+    assert state.name == list(NAMES) and list(state.position) == [0.1, 0.2, 0.3]
+    assert list(state.effort) == [1.0, -2.0, 3.0]
+
+
+def test_json_has_no_non_finite_numbers():
+    text = to_json({'a': math.inf, 'b': [math.nan, 1.5], 'c': {'d': -math.inf}})
+    assert json.loads(text) == {'a': None, 'b': [None, 1.5], 'c': {'d': None}}

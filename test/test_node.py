@@ -1,0 +1,425 @@
+"""The posture_suggester node in-process, with a client node, over DDS on a private domain.
+
+One node serves the whole module (the robot and the problem cache are built once); every test
+restores the inputs and parameters it changed through the node's own interfaces.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+
+from geometry_msgs.msg import PoseArray
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from node_harness import NOMINAL, Client, Collector, marker, wait_future, wait_until
+import pytest
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mpm_ros.node import PostureSuggester
+from mpm_ros.robot import default_config_path
+
+BUDGET_S = 1.0
+OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
+             'strategy': 'mpm'}
+WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
+
+
+class Harness:
+    """The node under test, a client, and the executor spinning both."""
+
+    def __init__(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = PostureSuggester(
+            context=self.context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in OVERRIDES.items()])
+        self.client = Client(self.context)
+        self.executor = MultiThreadedExecutor(num_threads=6, context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.client.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        self.client.wait_ready()
+
+    def close(self) -> None:
+        self.node.close()
+        self.executor.shutdown(timeout_sec=5.0)
+        self.node.destroy_node()
+        self.client.destroy()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)
+
+    def wait_processed(self, topic: str, count: int = 1, before: int | None = None) -> None:
+        start = before if before is not None else self._before[topic]
+        wait_until(lambda: self.node.received()[topic] >= start + count, 10.0,
+                   f'{count} message(s) on {topic}')
+
+    def mark(self) -> None:
+        """Remember the input counters (for :meth:`wait_processed`)."""
+        self._before = self.node.received()
+
+    def joints(self, names: list[str], positions: list[float]) -> None:
+        self.mark()
+        self.client.publish_joints(names, positions)
+        self.wait_processed('nominal_joint_states')
+
+    def markers(self, *markers: Marker) -> None:
+        self.mark()
+        self.client.publish_markers(*markers)
+        self.wait_processed('obstacles')
+
+    def reset(self) -> None:
+        """No obstacles, the config's nominal posture, the module's parameters."""
+        self.markers(marker('', action=Marker.DELETEALL))
+        self.joints(list(NOMINAL), list(NOMINAL.values()))
+        results = self.client.set_parameters(**OVERRIDES)
+        assert all(r.successful for r in results), [r.reason for r in results]
+        assert not self.node.obstacles()
+
+
+@pytest.fixture(scope='module')
+def harness():
+    h = Harness()
+    yield h
+    h.close()
+
+
+@pytest.fixture
+def ros(harness):
+    harness.reset()
+    return harness
+
+
+def test_suggest_publishes_postures_poses_nominal_and_local_maximum(ros):
+    client = ros.client
+    base_poses = Collector(client.node, PoseArray, '/posture_suggester/posture_base_poses')
+    nominal = Collector(client.node, JointState, '/posture_suggester/nominal')
+    maximum = Collector(client.node, JointState, '/posture_suggester/local_maximum')
+    before = client.postures.count()
+    response, doc = client.suggest()
+    assert response.success, doc
+    n = doc['postures']
+    assert n >= 1 and doc['distinct'] == n and doc['stop_reason'] == 'budget'
+    assert doc['costs'] == sorted(doc['costs']) and doc['best_cost'] == doc['costs'][0]
+    for key in ('elapsed_s', 'time_to_first_s', 'local_solves', 'seed', 'nominal_cost'):
+        assert doc[key] is not None, key
+    assert doc['obstacles'] == [] and doc['nominal_overrides'] == len(NOMINAL)
+
+    trajectory = client.postures.wait(before + 1)
+    wait_until(lambda: len(client.postures.last().points) == n, 10.0, 'the final postures')
+    trajectory = client.postures.last()
+    robot = ros.node.robot()
+    assert trajectory.joint_names == list(robot.joint_names)
+    assert trajectory.header.frame_id == 'world'
+    for rank, (point, cost) in enumerate(zip(trajectory.points, doc['costs']), start=1):
+        assert point.time_from_start.sec == rank and point.time_from_start.nanosec == 0
+        assert len(point.positions) == len(point.effort) == len(robot.joint_names)
+        assert all(lo - 1e-9 <= q <= hi + 1e-9
+                   for q, lo, hi in zip(point.positions, robot.lower, robot.upper))
+        # The contact cost is the sum of squared static torques, and effort carries them.
+        assert sum(t * t for t in point.effort) == pytest.approx(cost, rel=1e-4, abs=1e-2)
+
+    poses_msg = base_poses.wait(1)
+    wait_until(lambda: len(base_poses.last().poses) == n, 10.0, 'the final base poses')
+    poses_msg = base_poses.last()
+    assert poses_msg.header.frame_id == 'world'
+    for pose in poses_msg.poses:
+        q = pose.orientation
+        assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-6)
+        assert 0.5 < pose.position.z < 1.5
+
+    nominal_msg = nominal.wait(1)
+    assert nominal_msg.name == list(robot.joint_names)
+    for name, value in NOMINAL.items():
+        assert nominal_msg.position[nominal_msg.name.index(name)] == pytest.approx(value)
+    assert sum(t * t for t in nominal_msg.effort) == pytest.approx(doc['nominal_cost'],
+                                                                   rel=1e-4)
+    maximum_msg = maximum.wait(1)
+    assert len(maximum_msg.position) == len(robot.joint_names)
+    # The local maximum of the torque cost is at least as costly as where it started.
+    assert sum(t * t for t in maximum_msg.effort) >= doc['nominal_cost'] * (1 - 1e-6)
+
+
+def test_late_joiner_receives_the_last_result(ros):
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    late = Collector(ros.client.node, JointTrajectory, '/posture_suggester/postures')
+    message = late.wait(1)
+    assert len(message.points) == doc['postures']
+    assert late.count() == 1, 'depth 1: only the last result is kept for late joiners'
+
+
+def test_postures_republished_as_minima_arrive(ros):
+    client = ros.client
+    assert client.set_parameters(time_budget=2.0)[0].successful
+    before = client.postures.count()
+    response, doc = client.suggest()
+    assert response.success, doc
+    wait_until(lambda: client.postures.count() >= before + 1
+               and len(client.postures.last().points) == doc['postures'], 10.0,
+               'the final publication')
+    received = [msg for _, msg in client.postures.since(before)]
+    # At least one anytime publication (the first minimum) precedes the final one.
+    assert len(received) >= 2
+    sizes = [len(m.points) for m in received]
+    assert sizes == sorted(sizes) and 1 <= sizes[0] <= sizes[-1] == doc['postures']
+    stamps = [(m.header.stamp.sec, m.header.stamp.nanosec) for m in received]
+    assert stamps == sorted(stamps)
+
+
+def test_second_call_is_busy_and_cancel_returns_what_was_found(ros):
+    client = ros.client
+    assert client.set_parameters(time_budget=60.0)[0].successful
+    before = client.postures.count()
+    started = time.monotonic()
+    first = client.call_async('suggest')
+    wait_until(lambda: ros.node.busy, 10.0, 'the request to start')
+    second = client.call('suggest', timeout=30.0)
+    assert not second.success and 'busy' in second.message
+    assert not first.done(), 'the busy answer must not wait for the running request'
+    wait_until(lambda: client.postures.count() > before, 50.0, 'an anytime publication')
+    cancel = client.call('cancel')
+    assert cancel.success, cancel.message
+    response = wait_future(first, 30.0, 'the cancelled request')
+    elapsed = time.monotonic() - started
+    doc = json.loads(response.message)
+    assert response.success and doc['stop_reason'] == 'cancelled' and doc['postures'] >= 1
+    assert elapsed < 55.0, 'cancel must end the request before its budget'
+    assert not ros.node.busy
+
+
+def test_cancel_without_a_request_fails(ros):
+    response = ros.client.call('cancel')
+    assert not response.success and 'no request' in response.message
+
+
+@pytest.mark.parametrize('names, positions, reason', [
+    (['fl_ankle_roll', 'fr_ankle_roll'], [0.1], '2 names but 1 positions'),
+    (['fl_ankle_roll'], [math.nan], 'non-finite'),
+    (['fl_ankle_roll'], [-math.inf], 'non-finite'),
+    (['fl_ankle_roll', 'fl_ankle_roll'], [0.1, 0.2], 'duplicate'),
+    ([f'j{i}' for i in range(1001)], [0.0] * 1001, '1001 names'),
+    ([f'absurd_joint_{i}' for i in range(100_000)], [0.0] * 100_000, 'larger than'),
+])
+def test_unusable_joint_states_are_refused_and_the_next_request_works(ros, names, positions,
+                                                                      reason):
+    before = ros.node.nominal_overrides()
+    ros.joints(names, positions)
+    assert ros.node.nominal_overrides() == before
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    assert any(reason in w for w in doc['input_warnings']), doc['input_warnings']
+
+
+def test_unknown_joints_ignored_and_out_of_limit_values_clamped(ros):
+    robot = ros.node.robot()
+    i = robot.joint_index['fl_ankle_roll']
+    published = Collector(ros.client.node, JointState, '/posture_suggester/nominal')
+    ros.joints(['no_such_joint', 'fl_ankle_roll'], [1.0, 9.0])
+    assert ros.node.nominal_overrides()['fl_ankle_roll'] == pytest.approx(robot.upper[i])
+    count = published.count()
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    warnings = ' '.join(doc['input_warnings'])
+    assert "'no_such_joint'" in warnings and 'clamped' in warnings
+    msg = published.wait(count + 1)
+    assert msg.position[i] == pytest.approx(robot.upper[i])
+
+
+@pytest.mark.parametrize('bad, reason', [
+    (marker(type_=Marker.ARROW), 'type ARROW is not an obstacle'),
+    (marker(type_=Marker.TEXT_VIEW_FACING), 'TEXT_VIEW_FACING'),
+    (marker(scale=(0.0, 0.2, 0.2)), 'positive and finite'),
+    (marker(scale=(-1.0, 0.2, 0.2)), 'positive and finite'),
+    (marker(scale=(math.nan, 0.2, 0.2)), 'positive and finite'),
+    (marker(scale=(math.inf, 0.2, 0.2)), 'positive and finite'),
+    (marker(frame='base_link'), "frame_id 'base_link'"),
+])
+def test_unusable_markers_are_refused_and_the_next_request_works(ros, bad, reason):
+    ros.markers(bad)
+    assert not ros.node.obstacles()
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    assert doc['obstacles'] == []
+    assert any(reason in w for w in doc['input_warnings']), doc['input_warnings']
+
+
+def test_absurd_marker_counts_are_capped_or_refused(ros):
+    ros.markers(*[marker('many', i, position=(5.0 + i, 0.0, 0.5)) for i in range(1500)])
+    assert len(ros.node.obstacles()) == 1000
+    # Over the byte cap the array is refused unread.
+    ros.markers(*[marker('more', i) for i in range(6000)])
+    assert len(ros.node.obstacles()) == 1000
+    ros.markers(marker('many', action=Marker.DELETEALL))
+    assert not ros.node.obstacles()
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    warnings = ' '.join(doc['input_warnings'])
+    assert 'only the first 1000' in warnings and 'larger than' in warnings
+
+
+def test_obstacles_are_used_and_deleted_by_ns_and_id(ros):
+    ros.markers(marker('table', 0), marker('table', 1, type_=Marker.SPHERE),
+                marker('wall', 0, type_=Marker.CYLINDER, position=(0.0, 1.5, 0.5)))
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    assert doc['obstacles'] == ['table/0', 'table/1', 'wall/0']
+    ros.markers(marker('table', 1, action=Marker.DELETE))
+    ros.markers(marker('wall', action=Marker.DELETEALL))
+    assert sorted(ros.node.obstacles()) == [('table', 0)]
+
+
+def test_obstacle_in_the_nominal_posture_is_named_then_deleted(ros):
+    client = ros.client
+    ros.markers(marker('ns', 3, scale=(0.1, 0.1, 0.1), position=(0.0, 0.4, 1.2)))
+    before = client.postures.count()
+    response, doc = client.suggest()
+    assert not response.success
+    assert "obstacle 'ns/3'" in doc['error'] and 'penetrate' in doc['error']
+    # Earlier suggestions may collide with the new obstacle: they are withdrawn.
+    assert len(client.postures.wait(before + 1).points) == 0
+    ros.markers(marker('ns', 3, action=Marker.DELETE))
+    response, doc = client.suggest()
+    assert response.success, doc
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('time_budget', 0.0, 'out of range'),
+    ('time_budget', -1.0, 'out of range'),
+    ('time_budget', 1e6, 'out of range'),
+    ('time_budget', math.inf, 'out of range'),
+    ('time_budget', math.nan, 'out of range'),
+    ('strategy', 'greedy', "unknown strategy 'greedy'; valid: mpm, nominal, uniform"),
+    ('cost', 'energy', "unknown cost 'energy'"),
+    ('workers', -1, 'out of range'),
+    ('seed', -2, 'out of range'),
+    ('sigma_deg', 120.0, 'out of range'),
+    ('collision_margin', 0.9, 'out of range'),
+    ('world_frame', '', 'must not be empty'),
+    ('robot_config', '/nonexistent/robot.toml', 'nonexistent'),
+    ('urdf_path', '/nonexistent/robot.urdf', 'URDF not found'),
+    ('use_robot_description', True, 'read-only'),
+    ('time_budget', 'three', 'Wrong parameter type'),
+])
+def test_bad_parameter_values_are_refused_with_a_reason(ros, name, value, reason):
+    before = ros.client.get_parameter(name)
+    [result] = ros.client.set_parameters(**{name: value})
+    assert not result.successful
+    assert reason in result.reason, result.reason
+    assert ros.client.get_parameter(name) == before
+
+
+def test_parameter_changes_take_effect(ros):
+    results = ros.client.set_parameters(strategy='nominal', time_budget=0.6, max_postures=1,
+                                        cost='gravity', sigma_deg=10.0)
+    assert all(r.successful for r in results), [r.reason for r in results]
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    assert doc['strategy'] == 'nominal' and doc['budget_s'] == 0.6
+    assert doc['postures'] == 1 and doc['stop_reason'] == 'max_postures'
+    assert doc['sigma_rad'] == pytest.approx(math.radians(10.0), abs=1e-4)
+    assert doc['maximization_s'] is None
+
+
+names = st.lists(st.one_of(st.sampled_from(sorted(NOMINAL)), st.text(max_size=12)),
+                 max_size=6)
+floats = st.floats(allow_nan=True, allow_infinity=True)
+joint_states = st.builds(lambda n, p: JointState(name=n, position=p), names,
+                         st.lists(floats, max_size=6))
+markers = st.builds(
+    lambda ns, i, t, a, s, p, f: marker(ns, i, t, a, s, p, f),
+    st.sampled_from(['', 'h', 'x/y']), st.integers(-2**31, 2**31 - 1), st.integers(0, 12),
+    st.integers(0, 4), st.tuples(floats, floats, floats), st.tuples(floats, floats, floats),
+    st.sampled_from(['', 'world', 'odom']))
+garbage = st.binary(max_size=64).map(lambda b: b'\x00\x01\x00\x00' + b)
+
+
+def test_random_and_malformed_inputs_never_break_the_node(ros):
+    client = ros.client
+
+    @settings(max_examples=30, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(st.lists(joint_states, max_size=3), st.lists(markers, max_size=5),
+           garbage, garbage)
+    def throw(states, marker_list, raw_joints, raw_markers):
+        for state in states:
+            client.joint_pub.publish(state)
+        client.marker_pub.publish(MarkerArray(markers=marker_list))
+        client.joint_pub.publish(raw_joints)
+        client.marker_pub.publish(raw_markers)
+
+    throw()
+    # Keep-last queues may drop some of the burst, never the last message of a topic: a
+    # recognizable last message on each shows that the node got through the rest.
+    client.publish_joints(['fr_ankle_roll'], [0.0123])
+    client.publish_markers(marker('sentinel', 0))
+    wait_until(lambda: ros.node.nominal_overrides().get('fr_ankle_roll') == 0.0123, 20.0,
+               'the last JointState')
+    wait_until(lambda: ('sentinel', 0) in ros.node.obstacles(), 20.0, 'the last MarkerArray')
+    ros.reset()
+    response, doc = client.suggest()
+    assert response.success, doc
+
+
+def test_robot_description_topic(harness):
+    """A second node (namespace rd) that takes its URDF from robot_description."""
+    context = harness.context
+    node = PostureSuggester(context=context, namespace='rd', parameter_overrides=[
+        Parameter('use_robot_description', value=True), Parameter('time_budget', value=0.5),
+        Parameter('max_postures', value=1), Parameter('workers', value=1)])
+    client = Client(context, target='/rd/posture_suggester', topic_prefix='/rd/',
+                    name='rd_client')
+    harness.executor.add_node(node)
+    harness.executor.add_node(client.node)
+    try:
+        client.wait_ready()
+        response, doc = client.suggest()
+        assert not response.success and 'waiting for a message on robot_description' in \
+            doc['error']
+
+        def publish(text: str) -> None:
+            before = node.received()['robot_description']
+            client.description_pub.publish(String(data=text))
+            wait_until(lambda: node.received()['robot_description'] > before, 20.0,
+                       'robot_description processed')
+
+        publish('<robot name="broken"><link name="a">')
+        outside = WARECI_URDF.replace(
+            '<link name="torso">',
+            '<link name="torso"><visual><geometry><mesh filename="/etc/passwd"/></geometry>'
+            '</visual>', 1)
+        assert outside != WARECI_URDF
+        publish(outside)
+        publish('<robot name="big">' + ' ' * (11 * 1024 * 1024) + '</robot>')
+        assert node.robot() is None
+        publish(WARECI_URDF)
+        assert node.robot() is not None and len(node.robot().joint_names) == 28
+        response, doc = client.suggest()
+        assert response.success, doc
+        warnings = ' '.join(doc['input_warnings'])
+        assert 'not well-formed' in warnings and 'absolute path' in warnings
+        assert 'larger than' in warnings
+    finally:
+        harness.executor.remove_node(node)
+        harness.executor.remove_node(client.node)
+        node.close()
+        node.destroy_node()
+        client.destroy()
+
+
+def test_raw_garbage_does_not_leak_into_results(ros):
+    before = ros.node.received()['obstacles']
+    ros.client.marker_pub.publish(serialize_message(MarkerArray())[:5])
+    ros.wait_processed('obstacles', 1, before)
+    response, doc = ros.client.suggest()
+    assert response.success and any('cannot deserialize' in w for w in doc['input_warnings'])
