@@ -18,6 +18,8 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 import math
+from multiprocessing import resource_tracker
+import os
 import signal
 import sys
 import threading
@@ -263,6 +265,11 @@ class PostureSuggester(Node):
         if not self._values['use_robot_description']:
             self._robot = self._load_robot(self._values)
 
+        workers = run_config(self._values).effective_workers
+        if workers > 1:
+            # Spawn now, so the first request does not pay for interpreter start-ups.
+            self._search.pool.ensure(workers - 1)
+
         inputs = MutuallyExclusiveCallbackGroup()
         description_group = MutuallyExclusiveCallbackGroup()
         # Reentrant: a second request must reach its callback to be told "busy" at once.
@@ -286,10 +293,6 @@ class PostureSuggester(Node):
         self.create_service(Trigger, '~/suggest_postures', self._on_suggest,
                             callback_group=requests)
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=cancels)
-        workers = run_config(self._values).effective_workers
-        if workers > 1:
-            # Spawn now, so the first request does not pay for interpreter start-ups.
-            self._search.pool.ensure(workers - 1)
         robot_name = self._robot.config.name if self._robot else '(from robot_description)'
         self.get_logger().info(
             f'ready: robot {robot_name}, strategy {self._values["strategy"]}, '
@@ -578,15 +581,26 @@ class PostureSuggester(Node):
 
 
 def _take_sigint() -> threading.Event:
-    """Receive SIGINT in a thread of ours rather than through a handler.
+    """Receive SIGINT in a thread of ours rather than through a signal handler.
 
     OSQP swaps in its own SIGINT handler for the length of every QP solve, so a Ctrl-C during a
-    request would only abort one QP and never reach rclpy. Blocked in every thread (those
-    created later inherit the mask, worker processes too), SIGINT stays pending until
-    ``sigwait`` takes it here. SIGTERM is left to rclpy's handler.
+    request would only abort one QP and never reach rclpy. With SIGINT blocked in every thread
+    it stays pending until ``sigwait`` takes it here. Threads inherit the mask of their creator
+    but rclpy starts threads when imported, so the mask must be set before the interpreter
+    starts: the first call re-executes the node with SIGINT blocked (the mask survives exec;
+    worker processes inherit it too, and the node stops them). SIGTERM is left to rclpy.
     """
-    requested = threading.Event()
+    if signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, ()):
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execv(sys.executable, [sys.executable, '-m', 'mpm_ros.node', *sys.argv[1:]])
+    # Starting multiprocessing's resource tracker UNBLOCKS SIGINT in the calling thread
+    # (CPython 3.11 resource_tracker.ensure_running): start it now, then block again, so the
+    # worker pool created later does not reopen the hole.
+    resource_tracker.ensure_running()
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    requested = threading.Event()
 
     def wait() -> None:
         signal.sigwait({signal.SIGINT})
@@ -597,9 +611,14 @@ def _take_sigint() -> threading.Event:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the node until SIGINT/SIGTERM; returns the exit status."""
-    stop = _take_sigint() if threading.current_thread() is threading.main_thread() else \
-        threading.Event()
+    """Run the node until SIGINT/SIGTERM; returns the exit status.
+
+    Args:
+        args: command-line arguments for rclpy; None (the executable) uses ``sys.argv`` and
+            takes over SIGINT (:func:`_take_sigint`), which re-executes the process once.
+
+    """
+    stop = _take_sigint() if args is None else threading.Event()
     rclpy.init(args=args)
     node: PostureSuggester | None = None
     executor: MultiThreadedExecutor | None = None
@@ -611,7 +630,12 @@ def main(args: list[str] | None = None) -> int:
         # Not executor.spin(): rclpy's signal handler can wake a waiting executor before it
         # shuts the context down, and spin() then waits forever (seen with a request running).
         while node.context.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+            try:
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+            except Exception:
+                # A signal can shut the context down inside spin_once (RCLError, ...).
+                if node.context.ok():
+                    raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (MpmError, InvalidParameterValueException) as exc:

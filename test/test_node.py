@@ -375,7 +375,7 @@ def test_robot_description_topic(harness):
     """A second node (namespace rd) that takes its URDF from robot_description."""
     context = harness.context
     node = PostureSuggester(context=context, namespace='rd', parameter_overrides=[
-        Parameter('use_robot_description', value=True), Parameter('time_budget', value=0.5),
+        Parameter('use_robot_description', value=True), Parameter('time_budget', value=2.0),
         Parameter('max_postures', value=1), Parameter('workers', value=1)])
     client = Client(context, target='/rd/posture_suggester', topic_prefix='/rd/',
                     name='rd_client')

@@ -1,0 +1,209 @@
+"""``mpm-demo``: start the node, send it a nominal posture and an obstacle, print its suggestions.
+
+This is also the reference for calling the node from any rclpy program:
+
+1. publish a ``sensor_msgs/JointState`` on ``nominal_joint_states`` (joints matched by name;
+   the joints you leave out keep their last value) and a ``visualization_msgs/MarkerArray`` on
+   ``obstacles`` (RViz semantics, world frame);
+2. call ``/posture_suggester/suggest_postures`` (``std_srvs/Trigger``); ``message`` is a JSON
+   summary (``success`` false with ``error`` when nothing feasible was found or the input is
+   unusable);
+3. read ``/posture_suggester/postures`` (``trajectory_msgs/JointTrajectory``, transient local:
+   one point per suggestion, best first, ``effort`` = static torques).
+
+By default the node runs in a subprocess on a private ROS domain (loopback only), so the demo
+never talks to other ROS 2 programs on the machine; ``--attach`` uses a node already running in
+the current environment instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterator, Sequence
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+DEMO_NOMINAL = {'fl_hip_pitch': 0.5, 'fr_hip_pitch': 0.5}  # both arms raised forwards
+# A shelf in front of the robot at arm height: marker demo/0, a box (metres).
+OBSTACLE_POSITION = (0.45, 0.0, 0.8)
+OBSTACLE_SCALE = (0.3, 0.8, 0.1)
+NODE = '/posture_suggester'
+DISCOVERY_TIMEOUT_S = 30.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line options."""
+    parser = argparse.ArgumentParser(prog='mpm-demo', description=__doc__.split('\n')[0])
+    parser.add_argument('--budget', type=float, default=2.0, help='time_budget of the node, s')
+    parser.add_argument('--workers', type=int, default=1, help='workers of the node')
+    parser.add_argument('--top', type=int, default=8, help='suggestions printed')
+    parser.add_argument('--attach', action='store_true',
+                        help='use a running node instead of starting one (its own parameters)')
+    return parser
+
+
+@contextlib.contextmanager
+def private_domain() -> Iterator[None]:
+    """A ROS domain no other program on this machine uses, on the loopback, for the demo."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    try:
+        from domain_coordinator import domain_id
+    except ImportError:  # a plain install: keep the environment's domain
+        yield
+        return
+    with domain_id() as reserved:
+        os.environ['ROS_DOMAIN_ID'] = str(reserved)
+        yield
+
+
+@contextlib.contextmanager
+def node_process(budget: float, workers: int) -> Iterator[subprocess.Popen[bytes]]:
+    """``python -m mpm_ros.node`` with the demo's parameters; stopped with SIGINT on exit."""
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'mpm_ros.node', '--ros-args', '-p', f'time_budget:={budget}',
+         '-p', f'workers:={workers}', '-p', 'seed:=1'], env=dict(os.environ))
+    try:
+        yield process
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def wait_until(predicate: Any, timeout: float) -> bool:
+    """Poll ``predicate`` until true or ``timeout`` seconds pass."""
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def format_suggestions(doc: dict[str, Any], trajectory: Any, nominal: dict[str, float],
+                       top: int) -> str:
+    """The printed table: cost, largest torque and the joints that move most per suggestion."""
+    lines = [f'{doc["postures"]} postures in {doc["elapsed_s"]:.2f} s '
+             f'(first after {doc["time_to_first_s"]:.2f} s, {doc["local_solves"]} local solves, '
+             f'strategy {doc["strategy"]}); nominal cost {doc["nominal_cost"]:.0f} (N·m)²',
+             f'{"rank":>4} {"cost (N·m)²":>12} {"vs nominal":>10} {"max |τ| N·m":>11}  '
+             'largest joint changes from the nominal (deg)']
+    names = list(trajectory.joint_names)
+    for rank, point in enumerate(trajectory.points[:top], start=1):
+        cost = sum(t * t for t in point.effort)
+        changes = sorted(((math.degrees(q - nominal[n]), n) for n, q in
+                          zip(names, point.positions) if n in nominal),
+                         key=lambda c: -abs(c[0]))[:3]
+        moved = ', '.join(f'{n} {d:+.0f}' for d, n in changes)
+        lines.append(f'{rank:>4} {cost:>12.0f} {cost / doc["nominal_cost"]:>9.0%} '
+                     f'{max(abs(t) for t in point.effort):>11.1f}  {moved}')
+    if len(trajectory.points) > top:
+        lines.append(f'  ... {len(trajectory.points) - top} more on {NODE}/postures')
+    return '\n'.join(lines)
+
+
+def run_client(top: int) -> int:
+    """Publish the demo inputs, call the service, print the suggestions; the exit status."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from mpm_ros.robot import default_config_path, load_robot_config
+
+    rclpy.init()
+    node = rclpy.create_node('mpm_demo')
+    try:
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        joints_pub = node.create_publisher(JointState, 'nominal_joint_states', 10)
+        obstacles_pub = node.create_publisher(MarkerArray, 'obstacles', 10)
+        received: list[JointTrajectory] = []
+        lock = threading.Lock()
+
+        def on_postures(msg: JointTrajectory) -> None:
+            with lock:
+                received.append(msg)
+
+        node.create_subscription(JointTrajectory, f'{NODE}/postures', on_postures, latched)
+        client = node.create_client(Trigger, f'{NODE}/suggest_postures')
+        spinner = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
+        spinner.start()
+
+        print(f'waiting for {NODE} ...', flush=True)
+        if not client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT_S) or not wait_until(
+                lambda: joints_pub.get_subscription_count() > 0
+                and obstacles_pub.get_subscription_count() > 0, DISCOVERY_TIMEOUT_S):
+            print(f'mpm-demo: {NODE} did not appear within {DISCOVERY_TIMEOUT_S:.0f} s',
+                  file=sys.stderr)
+            return 1
+
+        nominal = dict(load_robot_config(default_config_path()).nominal_joints)
+        nominal.update(DEMO_NOMINAL)
+        joints_pub.publish(JointState(name=list(nominal), position=list(nominal.values())))
+        box = Marker(ns='demo', id=0, type=Marker.CUBE, action=Marker.ADD)
+        box.header.frame_id = 'world'
+        box.pose.position.x, box.pose.position.y, box.pose.position.z = OBSTACLE_POSITION
+        box.pose.orientation.w = 1.0
+        box.scale.x, box.scale.y, box.scale.z = OBSTACLE_SCALE
+        obstacles_pub.publish(MarkerArray(markers=[box]))
+        print(f'published a nominal posture ({", ".join(DEMO_NOMINAL)} raised) and obstacle '
+              f'demo/0 (box {OBSTACLE_SCALE} m at {OBSTACLE_POSITION})',
+              flush=True)
+
+        # Topics and the service are separate channels: confirm in the summary that the
+        # request saw our inputs, and ask again if it ran before they were processed.
+        doc: dict[str, Any] = {}
+        response = None
+        for _ in range(5):
+            time.sleep(0.3)
+            future = client.call_async(Trigger.Request())
+            if not wait_until(future.done, 120.0):
+                print('mpm-demo: no answer from the service', file=sys.stderr)
+                return 1
+            response = future.result()
+            doc = json.loads(response.message)
+            if 'demo/0' in doc.get('obstacles', []) and doc.get('nominal_overrides'):
+                break
+        assert response is not None
+        if not response.success:
+            print(f'mpm-demo: the node found no posture: {doc.get("error")}', file=sys.stderr)
+            return 1
+        if not wait_until(lambda: bool(received)
+                          and len(received[-1].points) == doc['postures'], 10.0):
+            print(f'mpm-demo: no {NODE}/postures message received', file=sys.stderr)
+            return 1
+        with lock:
+            trajectory = received[-1]
+        print(format_suggestions(doc, trajectory, nominal, top))
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``mpm-demo``."""
+    args = build_parser().parse_args(argv)
+    if args.attach:
+        return run_client(args.top)
+    with private_domain(), node_process(args.budget, args.workers):
+        return run_client(args.top)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

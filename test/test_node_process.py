@@ -1,0 +1,153 @@
+"""The node in its own process (``python -m mpm_ros.node``), talking to the test over DDS."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from node_harness import Client, Collector, marker, wait_until
+import pytest
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from trajectory_msgs.msg import JointTrajectory
+
+STARTUP_TIMEOUT_S = 30.0
+
+
+def children(pid: int) -> list[int]:
+    """Live (non-zombie) child processes of ``pid``, from /proc."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / 'stat').read_text()
+        except OSError:
+            continue
+        # Fields after the parenthesized command: state, ppid, ...
+        state, ppid = stat.rsplit(')', 1)[1].split()[:2]
+        if int(ppid) == pid and state != 'Z':
+            found.append(int(entry.name))
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'
+
+
+class NodeProcess:
+    """``python -m mpm_ros.node`` with parameters, and a client in this process."""
+
+    def __init__(self, **parameters: object) -> None:
+        args = [sys.executable, '-m', 'mpm_ros.node', '--ros-args']
+        for name, value in parameters.items():
+            args += ['-p', f'{name}:={value}']
+        self.process = subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True)
+        self.output: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.client = Client(self.context, name=f'process_client_{os.getpid()}')
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
+        self.executor.add_node(self.client.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        try:
+            self.client.wait_ready(timeout=STARTUP_TIMEOUT_S)
+        except AssertionError as exc:
+            self.close()
+            raise AssertionError('node did not start:\n' + ''.join(self.output)) from exc
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.output.append(line)
+
+    def close(self) -> None:
+        spawned = children(self.process.pid) if self.process.poll() is None else []
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        # Only after a failure can these outlive the node; never leave them running.
+        for pid in spawned:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        self.executor.shutdown(timeout_sec=5.0)
+        self.client.destroy()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)
+
+
+@pytest.fixture(scope='module')
+def node_process():
+    node = NodeProcess(workers=2, time_budget=1.5, seed=5)
+    yield node
+    node.close()
+
+
+def test_request_across_processes_with_two_workers(node_process):
+    client = node_process.client
+    client.publish_markers(marker('table', 4, position=(0.6, 0.0, 0.4),
+                                  scale=(0.3, 0.8, 0.05)))
+    # The obstacle and the request travel on different entities: ask until the node has it.
+    for _ in range(20):
+        response, doc = client.suggest()
+        if doc.get('obstacles') == ['table/4']:
+            break
+        time.sleep(0.2)
+    assert response.success, doc
+    assert doc['obstacles'] == ['table/4'] and doc['workers'] == 2
+    assert doc['worker_failures'] == 0 and doc['postures'] >= 1
+    late = Collector(client.node, JointTrajectory, '/posture_suggester/postures')
+    message = late.wait(1, timeout=15.0)
+    assert len(message.points) == doc['postures']
+    assert len(message.points[0].positions) == 28
+
+
+def test_parameter_refusal_across_processes(node_process):
+    [result] = node_process.client.set_parameters(time_budget=-3.0)
+    assert not result.successful and 'out of range' in result.reason
+    [result] = node_process.client.set_parameters(strategy='random')
+    assert not result.successful and "unknown strategy 'random'" in result.reason
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_signal_during_a_request_ends_the_node_and_its_workers(signum):
+    node = NodeProcess(workers=2, time_budget=60.0)
+    try:
+        pid = node.process.pid
+        wait_until(lambda: len(children(pid)) >= 2, 10.0,
+                   'a worker process and the resource tracker')
+        workers = children(pid)
+        before = node.client.postures.count()
+        node.client.call_async('suggest')
+        wait_until(lambda: node.client.postures.count() > before, 30.0,
+                   'the request to find a first posture')
+        started = time.monotonic()
+        node.process.send_signal(signum)
+        try:
+            status = node.process.wait(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            raise AssertionError('no exit after the signal:\n' + ''.join(node.output)) from None
+        took = time.monotonic() - started
+        assert status == 0, ''.join(node.output)
+        wait_until(lambda: not any(alive(w) for w in workers), 10.0,
+                   'the worker processes to exit')
+        print(f'{signal.Signals(signum).name}: node exited {took:.2f} s after the signal')
+    finally:
+        node.close()
