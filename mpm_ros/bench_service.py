@@ -50,7 +50,9 @@ def measure(calls: int, budget: float) -> tuple[list[float], list[float], int]:
         if not client.wait_for_service(timeout_sec=DISCOVERY_TIMEOUT_S):
             raise RuntimeError(f'{NODE} did not appear')
         client.call(Trigger.Request(), timeout_sec=60.0)  # warm-up: robot, problem, workers
-        overheads, outside, failures = [], [], 0
+        overheads: list[float] = []
+        outside: list[float] = []
+        failures = 0
         for _ in range(calls):
             start = time.monotonic()
             response = client.call(Trigger.Request(), timeout_sec=60.0)
