@@ -41,7 +41,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -275,7 +275,9 @@ class PostureSuggester(Node):
         # Reentrant: a second request must reach its callback to be told "busy" at once.
         requests = ReentrantCallbackGroup()
         cancels = MutuallyExclusiveCallbackGroup()
-        overrides = QoSOverridingOptions.with_default_policies()
+        overrides = QoSOverridingOptions(policy_kinds=(
+            QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH, QoSPolicyKind.RELIABILITY,
+            QoSPolicyKind.DURABILITY))
         self.create_subscription(JointState, 'nominal_joint_states', self._on_joint_state,
                                  JOINT_STATE_QOS, callback_group=inputs, raw=True,
                                  qos_overriding_options=overrides)

@@ -106,8 +106,11 @@ class Client:
         self.cancel_client = self.node.create_client(Trigger, f'{target}/cancel')
         self.joint_pub = self.node.create_publisher(
             JointState, f'{topic_prefix}nominal_joint_states', RELIABLE)
+        # Transient local matches volatile and transient-local subscriptions alike.
         self.marker_pub = self.node.create_publisher(
-            MarkerArray, f'{topic_prefix}obstacles', RELIABLE)
+            MarkerArray, f'{topic_prefix}obstacles', QoSProfile(
+                depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.description_pub = self.node.create_publisher(
             String, f'{topic_prefix}robot_description',
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

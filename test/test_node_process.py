@@ -14,7 +14,9 @@ from node_harness import Client, Collector, marker, wait_until
 import pytest
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
 
 STARTUP_TIMEOUT_S = 30.0
 
@@ -47,8 +49,11 @@ def alive(pid: int) -> bool:
 class NodeProcess:
     """``python -m mpm_ros.node`` with parameters, and a client in this process."""
 
-    def __init__(self, **parameters: object) -> None:
+    def __init__(self, namespace: str = '', **parameters: object) -> None:
+        # Nodes of one test session share a domain: a namespace keeps a test's node its own.
         args = [sys.executable, '-m', 'mpm_ros.node', '--ros-args']
+        if namespace:
+            args += ['-r', f'__ns:=/{namespace}']
         for name, value in parameters.items():
             args += ['-p', f'{name}:={value}']
         self.process = subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
@@ -58,7 +63,9 @@ class NodeProcess:
         self._reader.start()
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.client = Client(self.context, name=f'process_client_{os.getpid()}')
+        prefix = f'/{namespace}/' if namespace else '/'
+        self.client = Client(self.context, target=f'{prefix}posture_suggester',
+                             topic_prefix=prefix, name=f'process_client_{namespace}')
         self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
         self.executor.add_node(self.client.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -95,7 +102,7 @@ class NodeProcess:
 
 @pytest.fixture(scope='module')
 def node_process():
-    node = NodeProcess(workers=2, time_budget=1.5, seed=5)
+    node = NodeProcess('proc', workers=2, time_budget=1.5, seed=5)
     yield node
     node.close()
 
@@ -113,10 +120,27 @@ def test_request_across_processes_with_two_workers(node_process):
     assert response.success, doc
     assert doc['obstacles'] == ['table/4'] and doc['workers'] == 2
     assert doc['worker_failures'] == 0 and doc['postures'] >= 1
-    late = Collector(client.node, JointTrajectory, '/posture_suggester/postures')
+    late = Collector(client.node, JointTrajectory, f'{client.target}/postures')
     message = late.wait(1, timeout=15.0)
     assert len(message.points) == doc['postures']
     assert len(message.points[0].positions) == 28
+
+
+def test_absurd_messages_are_refused_unread_and_the_node_keeps_serving(node_process):
+    client = node_process.client
+    client.publish_joints([f'j{i}' for i in range(1_000_000)], [0.0] * 1_000_000)
+    client.publish_markers(*[Marker(ns='flood', id=i, type=Marker.CUBE)
+                             for i in range(100_000)])
+    warnings: list[str] = []
+    for _ in range(30):
+        response, doc = client.suggest()
+        assert response.success, doc
+        warnings += doc['input_warnings']
+        if all(doc['inputs_received'][t] >= 1 for t in ('nominal_joint_states', 'obstacles')):
+            break
+    refused = [w for w in warnings if ' MiB ignored: larger than the ' in w]
+    assert [w.split()[0] for w in sorted(refused)] == ['JointState', 'MarkerArray'], warnings
+    assert not any(name.startswith('flood/') for name in doc['obstacles'])
 
 
 def test_parameter_refusal_across_processes(node_process):
@@ -126,9 +150,38 @@ def test_parameter_refusal_across_processes(node_process):
     assert not result.successful and "unknown strategy 'random'" in result.reason
 
 
+def test_latched_obstacles_with_a_durability_override():
+    # A scene published (transient local) before the node starts reaches it only when its
+    # subscription is overridden to transient local too.
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    scene = rclpy.create_node('latched_scene', context=context)
+    try:
+        publisher = scene.create_publisher(MarkerArray, '/latched/obstacles', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        publisher.publish(MarkerArray(markers=[marker('latched', 1)]))
+        node = NodeProcess('latched', **{
+            'time_budget': 0.5,
+            'qos_overrides./latched/obstacles.subscription.durability': 'transient_local'})
+        try:
+            doc: dict[str, object] = {}
+            for _ in range(20):
+                response, doc = node.client.suggest()
+                if doc.get('obstacles'):
+                    break
+                time.sleep(0.25)
+            assert doc['obstacles'] == ['latched/1'], doc
+        finally:
+            node.close()
+    finally:
+        scene.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
 def test_signal_during_a_request_ends_the_node_and_its_workers(signum):
-    node = NodeProcess(workers=2, time_budget=60.0)
+    node = NodeProcess(f'signal{signum}', workers=2, time_budget=60.0)
     try:
         pid = node.process.pid
         wait_until(lambda: len(children(pid)) >= 2, 10.0,
