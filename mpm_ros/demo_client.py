@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 @contextlib.contextmanager
 def private_domain() -> Iterator[None]:
-    """A ROS domain no other program on this machine uses, on the loopback, for the demo."""
+    """Reserve a ROS domain no other program on this machine uses, on the loopback."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         from domain_coordinator import domain_id
@@ -94,7 +94,7 @@ def wait_until(predicate: Any, timeout: float) -> bool:
 
 def format_suggestions(doc: dict[str, Any], trajectory: Any, nominal: dict[str, float],
                        top: int) -> str:
-    """The printed table: cost, largest torque and the joints that move most per suggestion."""
+    """Format the table: cost, largest torque, the joints that move most per suggestion."""
     lines = [f'{doc["postures"]} postures in {doc["elapsed_s"]:.2f} s '
              f'(first after {doc["time_to_first_s"]:.2f} s, {doc["local_solves"]} local solves, '
              f'strategy {doc["strategy"]}); nominal cost {doc["nominal_cost"]:.0f} (N·m)²',

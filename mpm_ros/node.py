@@ -159,7 +159,7 @@ def _descriptor(name: str, spec: _Declared) -> ParameterDescriptor:
 
 
 def run_config(values: dict[str, Any]) -> RunConfig:
-    """The run of a request under parameter values (raises ConfigError when out of range)."""
+    """Build the run of a request from parameter values (ConfigError when out of range)."""
     return RunConfig(
         strategy=values['strategy'], budget_s=float(values['time_budget']),
         max_postures=values['max_postures'] or None,
@@ -169,7 +169,7 @@ def run_config(values: dict[str, Any]) -> RunConfig:
 
 
 def problem_settings(values: dict[str, Any]) -> ProblemSettings:
-    """The problem settings under parameter values (raises ConfigError when out of range)."""
+    """Build the problem settings from parameter values (ConfigError when out of range)."""
     return ProblemSettings(cost=values['cost'], collision_margin=values['collision_margin'],
                            com_margin=values['com_margin'],
                            self_collision=values['self_collision'])
@@ -189,7 +189,7 @@ class _AnytimePublisher:
         self.error: str | None = None
 
     def postures(self, minima: Sequence[Minimum]) -> list[Posture]:
-        """The postures of the minima, computed once each."""
+        """Describe the minima as postures, computing each once."""
         out = []
         for minimum in minima:
             posture = self._postures.get(minimum.solve_index)
@@ -313,22 +313,22 @@ class PostureSuggester(Node):
         return self._search
 
     def obstacles(self) -> dict[ObstacleKey, Obstacle]:
-        """A copy of the current obstacles by (ns, id)."""
+        """Return a copy of the current obstacles by (ns, id)."""
         with self._state_lock:
             return dict(self._obstacles)
 
     def nominal_overrides(self) -> dict[str, float]:
-        """A copy of the joint values received on nominal_joint_states."""
+        """Return a copy of the joint values received on nominal_joint_states."""
         with self._state_lock:
             return dict(self._nominal)
 
     def received(self) -> dict[str, int]:
-        """How many messages each input topic has delivered (used or refused)."""
+        """Count the messages each input topic has delivered (used or refused)."""
         with self._state_lock:
             return dict(self._received)
 
     def robot(self) -> RobotModel | None:
-        """The robot model in use (None while waiting for robot_description)."""
+        """Return the robot model in use (None while waiting for robot_description)."""
         return self._robot
 
     # -- parameters -----------------------------------------------------------------------

@@ -47,7 +47,7 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str) -> None
 
 
 def wait_future(future: Future, timeout: float, what: str) -> Any:
-    """The result of a future completed by another thread's executor."""
+    """Return the result of a future completed by another thread's executor."""
     wait_until(future.done, timeout, what)
     return future.result()
 
@@ -86,7 +86,7 @@ def marker(ns: str = 'scene', id_: int = 0, type_: int = Marker.CUBE,
            action: int = Marker.ADD, scale: tuple[float, float, float] = (0.2, 0.2, 0.2),
            position: tuple[float, float, float] = (1.5, 0.0, 0.5),
            frame: str = 'world') -> Marker:
-    """A marker; the default is a small cube well away from the robot."""
+    """Build a marker; the default is a small cube well away from the robot."""
     m = Marker(ns=ns, id=id_, type=type_, action=action)
     m.header.frame_id = frame
     m.scale.x, m.scale.y, m.scale.z = scale
