@@ -14,7 +14,7 @@ $(STAMP): setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/mpm-suggest
+	$(BIN)/mpm-demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check mpm_ros test urdf setup.py

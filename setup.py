@@ -49,6 +49,7 @@ setup(
             'mpm-suggest = mpm_ros.cli:main',
             'mpm-speed = mpm_ros.speed:main',
             'mpm_node = mpm_ros.node:main',
+            'mpm-demo = mpm_ros.demo_client:main',
         ],
     },
 )
