@@ -17,6 +17,7 @@ install_requires = [
     'osqp==1.1.3',
     'numpy==2.4.6',
     'matplotlib==3.11.2',
+    'dask[distributed]==2026.11.0',
 ]
 
 setup(
@@ -50,6 +51,7 @@ setup(
             'mpm-speed = mpm_ros.speed:main',
             'mpm_node = mpm_ros.node:main',
             'mpm-demo = mpm_ros.demo_client:main',
+            'mpm-bench = mpm_ros.bench:main',
         ],
     },
 )
