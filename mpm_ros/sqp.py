@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+import signal
 import time
 from typing import Callable, Literal, Protocol
 
@@ -41,6 +42,7 @@ from mpm_ros.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 PROBE_HESSIAN_SCALE = 1e-3
+OSQP_SIGINT = int(osqp.constant('OSQP_SIGINT'))
 Sense = Literal['minimize', 'maximize']
 
 
@@ -266,7 +268,7 @@ class _OsqpWorkspace:
                 (ax, self._a_pattern.indices, self._a_pattern.indptr), shape=qp.A.shape)
             self._solver = osqp.OSQP()
             self._solver.setup(
-                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polishing=True,
+                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polishing=False,
                 eps_abs=1e-3, eps_rel=1e-3, max_iter=500, warm_starting=True,
                 adaptive_rho=True, rho=1.0,
                 adaptive_rho_interval=25)  # a fixed interval: the default is timing-based
@@ -279,6 +281,11 @@ class _OsqpWorkspace:
             self._solver.update_settings(rho=1.0)
             self._solver.warm_start(x=np.zeros(qp.q.shape[0]), y=np.zeros(qp.lower.shape[0]))
         result = self._solver.solve(raise_error=False)
+        if result.info.status_val == OSQP_SIGINT:
+            # OSQP installs its own SIGINT handler during a solve and swallows Ctrl-C: hand the
+            # interrupt back to Python so the program (CLI, node, worker) sees it.
+            signal.raise_signal(signal.SIGINT)
+            return None
         if result.info.status_val not in (1, 2) or result.x is None:
             return None
         z = np.asarray(result.x, dtype=float)

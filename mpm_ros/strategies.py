@@ -21,6 +21,7 @@ import multiprocessing as mp
 import os
 import pickle
 import queue
+import signal
 import threading
 import time
 from typing import Any, Literal, Protocol
@@ -37,6 +38,7 @@ Strategy = Literal['mpm', 'nominal', 'uniform']
 STRATEGIES: tuple[str, ...] = ('mpm', 'nominal', 'uniform')
 DEFAULT_SIGMA_DEG: dict[str, float] = {'mpm': 5.0, 'nominal': 20.0, 'uniform': 0.0}
 MAX_BUDGET_S = 3600.0
+PARENT_POLL_S = 0.5
 
 
 class SearchProblem(SqpProblem, Protocol):
@@ -240,11 +242,29 @@ def _claim(counter: Any, limit: int | None) -> int | None:
 
 
 def _worker_main(tasks: Any, results: Any, stop: Any, counter: Any) -> None:
-    """Worker process loop: build (and cache) the problem, claim starts, report solves."""
+    """Worker process loop: build (and cache) the problem, claim starts, report solves.
+
+    A worker ignores SIGINT (a terminal's Ctrl-C goes to the whole process group; the parent
+    stops its workers itself) and exits on its own when its parent dies, even by SIGKILL.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+
+    def orphaned() -> bool:
+        return os.getppid() != parent
+
+    def should_stop() -> bool:
+        return bool(stop.is_set()) or orphaned()
+
     cache: dict[Any, tuple[Any, SqpSolver]] = {}
     while True:
-        task = tasks.get()
-        if task is None:
+        try:
+            task = tasks.get(timeout=PARENT_POLL_S)
+        except queue.Empty:
+            if orphaned():
+                return
+            continue
+        if task is None or orphaned():
             return
         try:
             if task.spec not in cache:
@@ -254,13 +274,13 @@ def _worker_main(tasks: Any, results: Any, stop: Any, counter: Any) -> None:
                 cache[task.spec] = (problem, SqpSolver(problem, task.sqp))
             problem, solver = cache[task.spec]
             solver.settings = task.sqp
-            while not stop.is_set() and time.monotonic() < task.deadline:
+            while not should_stop() and time.monotonic() < task.deadline:
                 index = _claim(counter, task.max_solves)
                 if index is None:
                     break
                 try:
                     solve = local_solve(problem, solver, task.strategy, task.center, task.sigma,
-                                        task.seed, index, task.deadline, task.t0, stop.is_set)
+                                        task.seed, index, task.deadline, task.t0, should_stop)
                 except Exception as exc:  # noqa: BLE001 - one bad start must not end the run
                     results.put((task.request_id, 'error', f'{type(exc).__name__}: {exc}'))
                     continue
@@ -368,6 +388,11 @@ class Search:
         if self._pool is None:
             self._pool = WorkerPool()
         return self._pool
+
+    def warm(self, workers: int) -> None:
+        """Start the worker processes a run with ``workers`` will use (the caller is one)."""
+        if workers > 1:
+            self.pool.ensure(workers - 1)
 
     def close(self) -> None:
         """Stop the worker processes."""

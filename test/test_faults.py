@@ -1,0 +1,133 @@
+"""Solver faults never poison a run; worker processes never outlive or hang their parent."""
+
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from mpm_ros import sqp
+from mpm_ros.generic import FunctionSpec
+from mpm_ros.strategies import RunConfig, run_search
+
+
+def sometimes_nan(x):
+    """A bowl that is NaN on a quarter of the box: starts there are dropped."""
+    if x[0] > 0.5:
+        return math.nan
+    return float(x @ x)
+
+
+def test_nonfinite_cost_drops_the_start_and_the_run_goes_on():
+    spec = FunctionSpec(cost=sometimes_nan, lower=(-1.0, -1.0), upper=(1.0, 1.0))
+    result = run_search(spec, RunConfig(strategy='uniform', budget_s=30.0, max_solves=40,
+                                        seed=0, workers=1))
+    assert result.stats.local_solves == 40
+    assert result.stats.dropped > 0
+    assert result.stats.feasible > 0
+    assert result.minima[0].x == pytest.approx([0.0, 0.0], abs=1e-3)
+
+
+def test_osqp_failures_drop_the_start_and_the_run_goes_on(monkeypatch):
+    original = sqp._OsqpWorkspace.solve
+    calls = {'n': 0}
+
+    def failing_every_third_solve(self, qp, warm):
+        calls['n'] += 1
+        if (calls['n'] // 10) % 3 == 0:
+            return None
+        z = original(self, qp, warm)
+        if z is not None and calls['n'] % 7 == 0:
+            z = np.full_like(z, np.nan)
+        return z
+
+    monkeypatch.setattr(sqp._OsqpWorkspace, 'solve', failing_every_third_solve)
+    spec = FunctionSpec(cost=lambda x: float((x[0] - 0.2) ** 2 + x[1] ** 2),
+                        lower=(-1.0, -1.0), upper=(1.0, 1.0))
+    result = run_search(spec, RunConfig(strategy='nominal', budget_s=30.0, max_solves=30,
+                                        seed=1, workers=1, sigma=0.3))
+    assert result.stats.local_solves == 30
+    assert result.stats.dropped > 0
+    assert result.minima and all(np.all(np.isfinite(m.x)) for m in result.minima)
+
+
+def test_an_exception_in_one_start_is_counted_not_raised():
+    def explodes_on_the_right(x):
+        if x[0] > 0.5:
+            raise RuntimeError('simulated model failure')
+        return float(x @ x)
+
+    spec = FunctionSpec(cost=explodes_on_the_right, lower=(-1.0,), upper=(1.0,))
+    result = run_search(spec, RunConfig(strategy='uniform', budget_s=30.0, max_solves=30,
+                                        seed=2, workers=1))
+    assert result.stats.dropped > 0
+    assert any('simulated model failure' in w for w in result.warnings)
+    assert result.minima
+
+
+PARENT = textwrap.dedent("""
+    import sys
+    from mpm_ros.problem import PostureSpec
+    from mpm_ros.robot import default_config_path
+    from mpm_ros.strategies import RunConfig, Search
+    search = Search()
+    search.warm(2)
+    print(' '.join(str(p.pid) for p in search.pool.processes), flush=True)
+    search.run(PostureSpec(str(default_config_path())),
+               RunConfig(strategy='nominal', budget_s=60.0, workers=2, seed=0))
+""")
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    status = Path(f'/proc/{pid}/status')
+    return status.exists() and 'State:\tZ' not in status.read_text()
+
+
+def _wait_gone(pids, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    return [p for p in pids if _alive(p)]
+
+
+def test_workers_exit_when_their_parent_is_killed():
+    parent = subprocess.Popen([sys.executable, '-c', PARENT], stdout=subprocess.PIPE, text=True,
+                              env=dict(os.environ))
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert workers
+        time.sleep(1.5)  # mid-run
+        parent.kill()
+        parent.wait(timeout=10)
+        assert _wait_gone(workers, timeout=10) == []
+    finally:
+        parent.kill()
+
+
+def test_ctrl_c_ends_the_cli_with_its_workers():
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'mpm_ros.cli', '--budget', '60', '--workers', '2', '--quiet'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ),
+        start_new_session=True)
+    try:
+        time.sleep(4.0)  # model loaded, workers spawned, solving (OSQP running most of the time)
+        children = [int(p) for p in Path(f'/proc/{proc.pid}/task/{proc.pid}/children')
+                    .read_text().split()]
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 130
+        assert 'Traceback' not in err
+        assert _wait_gone(children, timeout=10) == []
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
