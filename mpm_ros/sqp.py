@@ -268,7 +268,7 @@ class _OsqpWorkspace:
                 (ax, self._a_pattern.indices, self._a_pattern.indptr), shape=qp.A.shape)
             self._solver = osqp.OSQP()
             self._solver.setup(
-                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polishing=False,
+                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polishing=True,
                 eps_abs=1e-3, eps_rel=1e-3, max_iter=500, warm_starting=True,
                 adaptive_rho=True, rho=1.0,
                 adaptive_rho_interval=25)  # a fixed interval: the default is timing-based
