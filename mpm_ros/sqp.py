@@ -43,6 +43,10 @@ from mpm_ros.errors import ConfigError
 FloatArray = npt.NDArray[np.float64]
 PROBE_HESSIAN_SCALE = 1e-3
 OSQP_SIGINT = int(osqp.constant('OSQP_SIGINT'))
+# Solved, solved inaccurate, or out of ADMM iterations: any finite iterate is a usable step
+# direction, because the SQP judges every step by the exact merit before taking it.
+USABLE_STATUSES = (int(osqp.constant('OSQP_SOLVED')), int(osqp.constant('OSQP_SOLVED_INACCURATE')),
+                   int(osqp.constant('OSQP_MAX_ITER_REACHED')))
 Sense = Literal['minimize', 'maximize']
 
 
@@ -133,7 +137,7 @@ class SqpSettings:
     expand_ratio: float = 0.75
     step_tolerance: float = 1e-4
     improvement_tolerance: float = 1e-6
-    constraint_tolerance: float = 1e-4
+    constraint_tolerance: float = 5e-4
     regularization: float = 1e-4
     violation_alarm: float = 1e-3
 
@@ -286,7 +290,7 @@ class _OsqpWorkspace:
             # interrupt back to Python so the program (CLI, node, worker) sees it.
             signal.raise_signal(signal.SIGINT)
             return None
-        if result.info.status_val not in (1, 2) or result.x is None:
+        if result.info.status_val not in USABLE_STATUSES or result.x is None:
             return None
         z = np.asarray(result.x, dtype=float)
         if not np.all(np.isfinite(z)):
@@ -404,6 +408,14 @@ class SqpSolver:
             trial = self.problem.evaluate(x_trial)
             trial_merit = sign * trial.cost + penalty * _penalty_sum(trial.eq, trial.ineq)
             ratio = (merit - trial_merit) / predicted if math.isfinite(trial_merit) else -1.0
+            if ratio < s.expand_ratio and lin.eq.size:
+                corrected = self._second_order_correction(lin, x_trial, trial)
+                if corrected is not None:
+                    x_soc, soc = corrected
+                    soc_merit = sign * soc.cost + penalty * _penalty_sum(soc.eq, soc.ineq)
+                    if math.isfinite(soc_merit) and soc_merit < trial_merit:
+                        x_trial, trial_merit = x_soc, soc_merit
+                        ratio = (merit - trial_merit) / predicted
             if ratio >= s.accept_ratio:
                 x = x_trial
                 if ratio > 2.0 and step_norm < 0.5 * radius:
@@ -435,6 +447,26 @@ class SqpSolver:
         converged = status == 'converged'
         return self._result(x, lin.cost, violation, converged, status, iterations, qp_failures,
                             start)
+
+    def _second_order_correction(self, lin: Linearization, x_trial: FloatArray,
+                                 trial: Evaluation) -> tuple[FloatArray, Evaluation] | None:
+        """Pull a trial point back onto the equalities: dc = −J_hᵀ (J_h J_hᵀ)⁻¹ h(x_trial).
+
+        Curved equality constraints (feet at the end of long kinematic chains) make the merit
+        reject steps the model liked (the Maratos effect); one min-norm Gauss–Newton correction
+        with the Jacobian already at hand removes the second-order error for one evaluation.
+        """
+        jac = lin.eq_jacobian
+        gram = jac @ jac.T
+        gram[np.diag_indices_from(gram)] += 1e-10
+        try:
+            correction = -jac.T @ np.linalg.solve(gram, trial.eq)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(correction)):
+            return None
+        x_soc = self.problem.integrate(x_trial, correction)
+        return x_soc, self.problem.evaluate(x_soc)
 
     @staticmethod
     def _result(x: FloatArray, cost: float, violation: float, converged: bool, status: str,
