@@ -1,0 +1,166 @@
+"""The benchmark sweep (``mpm-bench``): a tiny sweep on a one-process LocalCluster.
+
+Checks the CSV rows, that an interrupted sweep resumes with only the missing tasks, that the
+plots are written and decode as PNG images, the speed experiment's rows, and the summaries.
+No timing is asserted.
+"""
+
+from collections.abc import Iterator
+import io
+import math
+from pathlib import Path
+
+from distributed import Client, LocalCluster
+from matplotlib import image
+import numpy as np
+import pytest
+
+from mpm_ros import bench, plots
+
+TINY = ['--scenarios', 'S1', '--strategies', 'mpm,nominal', '--budgets', '0.25', '--seeds', '2',
+        '--speed-repeats', '0', '--no-progress']
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.fixture(scope='module')
+def client() -> Iterator[Client]:
+    """One worker process, one thread, as the sweep's LocalCluster would start."""
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    dask_client = Client(cluster)
+    try:
+        yield dask_client
+    finally:
+        dask_client.close()
+        cluster.close()
+
+
+def _rows(out: Path) -> list[dict[str, str]]:
+    return bench.read_rows(out / 'runs.csv')
+
+
+def test_tiny_sweep_rows_resume_and_plots(client: Client, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    address = client.scheduler.address
+    argv = ['--scheduler', address, '--out', str(tmp_path)] + TINY
+    assert bench.main(argv) == 0
+    rows = _rows(tmp_path)
+    assert len(rows) == 4
+    keys = {(r['scenario'], r['strategy'], r['budget_s'], r['seed']) for r in rows}
+    assert keys == {('S1', s, '0.25', str(k)) for s in ('mpm', 'nominal') for k in (0, 1)}
+    for row in rows:
+        assert row['error'] == ''
+        assert int(row['local_solves']) >= 1
+        distinct, isolated = int(row['distinct']), int(row['isolated'])
+        assert 0 <= isolated <= distinct <= int(row['feasible']) <= int(row['local_solves'])
+        assert int(row['flat']) == distinct - isolated
+        assert row['success'] == str(int(distinct > 0))
+        if distinct:
+            assert float(row['best_cost']) <= float(row['mean_cost'])
+            assert math.isfinite(float(row['nominal_distance']))
+        else:
+            assert math.isnan(float(row['best_cost']))
+        assert (row['strategy'] == 'mpm') == math.isfinite(float(row['maximization_s']))
+        assert row['engine'] == bench.engine_version()
+
+    # An interruption: the last row never written, the one before cut mid-line.
+    lines = (tmp_path / 'runs.csv').read_text().splitlines(keepends=True)
+    (tmp_path / 'runs.csv').write_text(''.join(lines[:-2]) + lines[-2][:15])
+    missing = {tuple(r[f] for f in bench.TASK_FIELDS) for r in rows} - {
+        tuple(r[f] for f in bench.TASK_FIELDS) for r in _rows(tmp_path)}
+    assert len(missing) == 2
+    capsys.readouterr()
+    assert bench.main(argv) == 0
+    assert '2 already done, 2 to run' in capsys.readouterr().out
+    resumed = _rows(tmp_path)
+    assert len(resumed) == 4
+    assert {tuple(r[f] for f in bench.TASK_FIELDS) for r in resumed} == {
+        tuple(r[f] for f in bench.TASK_FIELDS) for r in rows}
+
+    # Everything done: nothing runs, nothing is appended.
+    before = (tmp_path / 'runs.csv').read_text()
+    assert bench.main(argv) == 0
+    assert '4 already done, 0 to run' in capsys.readouterr().out
+    assert (tmp_path / 'runs.csv').read_text() == before
+
+    for name in ('cost_success_S1.png', 'diversity.png'):
+        data = (tmp_path / name).read_bytes()
+        assert data.startswith(PNG_SIGNATURE)
+        pixels = image.imread(tmp_path / name)
+        assert pixels.ndim == 3 and pixels.shape[0] > 100 and pixels.shape[1] > 100
+    tables = (tmp_path / 'tables.md').read_text()
+    assert '| S1 | mpm | 0.25 | 2 |' in tables
+    summary = bench.read_rows(tmp_path / 'summary.csv', bench.SUMMARY_FIELDS)
+    assert [(r['strategy'], r['runs']) for r in summary] == [('mpm', '2'), ('nominal', '2')]
+
+
+def test_speed_experiment_one_and_two_workers(tmp_path: Path) -> None:
+    path = tmp_path / 'speed.csv'
+    assert bench.run_speed(path, ['nominal'], budget_s=0.3, repeats=1) == 2
+    rows = bench.read_rows(path, bench.SPEED_FIELDS)
+    assert [r['workers'] for r in rows] == ['1', '2']
+    assert all(int(r['local_solves']) >= 1 for r in rows)
+    assert bench.run_speed(path, ['nominal'], budget_s=0.3, repeats=1) == 0
+    summary = bench.summarize_speed(rows)
+    assert [s['workers'] for s in summary] == [1, 2]
+    assert summary[0]['solves_scaling'] == pytest.approx(1.0)
+    plots.speed(summary, tmp_path / 'speed.png')
+    assert (tmp_path / 'speed.png').read_bytes().startswith(PNG_SIGNATURE)
+
+
+def test_failing_task_is_a_row_with_its_error() -> None:
+    row = bench.run_task(bench.Task('S9', 'mpm', 0.25, 0))
+    assert row['error'].startswith('ValueError: unknown scenario')
+    assert set(row) == set(bench.FIELDS)
+
+
+def test_scenario_s2_bar_is_clear_of_the_nominal_and_in_the_left_arms_way() -> None:
+    problem = bench.scenario_spec('S2').build()
+    robot_geoms = len(problem.robot.collision_model.geometryObjects)
+    assert problem.distances(problem.nominal_q)[-robot_geoms:].min() > \
+        problem.settings.collision_margin
+    # Turning the left arm's hip yaw by 1 rad swings the bent forearm into the bar.
+    q = problem.nominal_q.copy()
+    q[7 + problem.robot.joint_index['fl_hip_yaw']] += 1.0
+    assert problem.distances(q)[-robot_geoms:].min() < 0.0
+
+
+def test_diversity_and_summary() -> None:
+    points = [np.array([0.0, 0.0]), np.array([3.0, 4.0]), np.array([0.0, 4.0])]
+    pairwise, nominal = bench.diversity(points, np.zeros(2))
+    assert pairwise == pytest.approx((5.0 + 3.0 + 4.0) / 3)
+    assert nominal == pytest.approx(3.0)
+    assert math.isnan(bench.diversity(points[:1], np.zeros(2))[0])
+    assert all(math.isnan(v) for v in bench.diversity([], np.zeros(2)))
+
+    def row(seed: int, best: float, success: int) -> dict[str, str]:
+        values = dict.fromkeys(bench.FIELDS, '1')
+        values.update(scenario='S1', strategy='mpm', budget_s='1', seed=str(seed),
+                      best_cost=repr(best), success=str(success), error='')
+        return values
+
+    summary = bench.summarize([row(0, 10.0, 1), row(1, 30.0, 1), row(2, math.nan, 0)])
+    assert summary[0]['runs'] == 3
+    assert summary[0]['success_rate'] == pytest.approx(2 / 3)
+    assert summary[0]['mean_best_cost'] == pytest.approx(20.0)  # over successful runs
+
+
+def test_presets_and_progress() -> None:
+    quick = bench.tasks_of(bench.PRESETS['quick'])
+    assert bench.estimate_s(quick, n_workers=2) < 4 * 60
+    full = bench.PRESETS['full']
+    assert min(b for b, _ in full.budgets) <= 0.25
+    assert max(n for _, n in full.budgets) == 50
+    tasks = bench.tasks_of(full)
+    assert len({t.key for t in tasks}) == len(tasks)
+    assert tasks[0].seed == 0 and tasks[-1].seed == 49
+    stream = io.StringIO()
+    bar = bench.Progress(3, enabled=True, stream=stream)
+    bar.update()
+    bar.close()
+    assert '1/3 tasks' in stream.getvalue()
+    silent = io.StringIO()
+    quiet = bench.Progress(3, enabled=False, stream=silent)
+    quiet.update()
+    quiet.close()
+    assert silent.getvalue() == ''
