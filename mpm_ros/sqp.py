@@ -122,6 +122,7 @@ class SqpSettings:
         constraint_tolerance: ‖violation‖∞ at which the constraints count as satisfied.
         regularization: δ added to the Hessian model's diagonal (and the whole model when
             maximizing), keeps the QP strictly convex.
+        restarts: times a stalled solve resets its trust region before declaring convergence.
         violation_alarm: when maximizing, an accepted step whose violation exceeds this and
             grows raises μ.
     """
@@ -140,6 +141,7 @@ class SqpSettings:
     constraint_tolerance: float = 5e-4
     regularization: float = 1e-4
     violation_alarm: float = 1e-3
+    restarts: int = 1
 
     def __post_init__(self) -> None:
         """Refuse values that would make the solver loop or diverge."""
@@ -354,6 +356,7 @@ class SqpSolver:
         # Shrinks the curvature model where the true cost curves downward (starts near a
         # maximum): a Gauss-Newton model there is far too pessimistic and would crawl.
         hessian_scale = 1.0
+        restarts_left = s.restarts
         lin = self.problem.linearize(x, with_hessian=sense == 'minimize')
         if not _finite_linearization(lin):
             return self._result(x, lin.cost, np.inf, False, 'nonfinite', 0, 0, start)
@@ -395,6 +398,13 @@ class SqpSolver:
                     continue
                 # The model sees no progress at this penalty: done, or raise the penalty.
                 if _violation(lin.eq, lin.ineq) <= s.constraint_tolerance:
+                    if restarts_left and radius < s.trust_radius:
+                        # A trust region shrunk by noisy rejections can stall short of the
+                        # minimum: one fresh start from here confirms or moves on.
+                        restarts_left -= 1
+                        radius = s.trust_radius
+                        hessian_scale = 1.0
+                        continue
                     status = 'converged'
                     break
                 if penalty >= s.max_penalty:
@@ -441,6 +451,11 @@ class SqpSolver:
                 radius *= 0.35
                 if radius < s.min_trust_radius:
                     feasible = _violation(lin.eq, lin.ineq) <= s.constraint_tolerance
+                    if feasible and restarts_left:
+                        restarts_left -= 1
+                        radius = s.trust_radius
+                        hessian_scale = 1.0
+                        continue
                     status = 'converged' if feasible else 'infeasible'
                     break
         violation = _violation(lin.eq, lin.ineq)
