@@ -87,7 +87,7 @@ PRESETS: dict[str, Preset] = {
                     budgets=((0.25, 6), (1.0, 6), (4.0, 3)), fixed_budget=4.0,
                     speed_budget=3.0, speed_repeats=1),
     'full': Preset(scenarios=SCENARIOS, strategies=STRATEGIES,
-                   budgets=((0.25, 50), (0.5, 50), (1.0, 50), (2.0, 30), (4.0, 20), (8.0, 10),
+                   budgets=((0.25, 50), (0.5, 50), (1.0, 50), (2.0, 40), (4.0, 25), (8.0, 12),
                             (20.0, 6)),
                    fixed_budget=20.0, speed_budget=5.0, speed_repeats=3),
 }

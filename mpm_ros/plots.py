@@ -64,6 +64,7 @@ def cost_success(summary: Sequence[dict[str, Any]], scenario: str, path: Path) -
         ax.set_xticks(ticks)
         ax.set_xticklabels([f'{t:g}' for t in ticks])
         ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel('budget, s')
         ax.grid(True, which='both', alpha=0.3)
     axes[0].legend()
