@@ -56,6 +56,7 @@ SPEED_FIELDS: tuple[str, ...] = (
     'scenario', 'strategy', 'workers', 'repeat', 'budget_s', 'local_solves', 'feasible',
     'distinct', 'isolated', 'elapsed_s', 'solves_per_s', 'feasible_per_s', 'distinct_per_s',
     'time_to_first_s', 'maximization_s', 'best_cost', 'engine')
+ENGINE_MODULES = ('sqp', 'problem', 'robot', 'strategies', 'minima', 'obstacles', 'generic')
 TASK_OVERHEAD_S = 0.1  # per-task cost beyond the budget (scheduling, flat directions), measured
 _SEARCH: dict[str, Search] = {}  # one per process, so a Dask worker loads the robot once
 
@@ -141,14 +142,21 @@ def estimate_s(tasks: Sequence[Task], n_workers: int) -> float:
 
 
 def engine_version() -> str:
-    """The git commit of the package (with ``+dirty`` if its core files are modified)."""
+    """The engine measured: ``$MPM_BENCH_ENGINE`` if set, else the package's git commit.
+
+    ``+dirty`` is added when an engine file has uncommitted changes.
+    """
+    label = os.environ.get('MPM_BENCH_ENGINE')
+    if label:
+        return label
     root = Path(__file__).resolve().parent.parent
     try:
         commit = subprocess.run(['git', 'rev-parse', '--short=10', 'HEAD'], cwd=root,
                                 capture_output=True, text=True, check=True,
                                 timeout=10).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--', 'mpm_ros'], cwd=root,
-                               capture_output=True, text=True, check=True,
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no', '--']
+                               + [f'mpm_ros/{name}.py' for name in ENGINE_MODULES] + ['urdf'],
+                               cwd=root, capture_output=True, text=True, check=True,
                                timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return 'unknown'
