@@ -106,7 +106,14 @@ class Feasibility:
 
 @dataclass(frozen=True)
 class Posture:
-    """A posture, as reported to users (JSON, ROS messages)."""
+    """A posture, as reported to users (JSON, ROS messages).
+
+    ``foot_normal_forces`` (N) and ``cop_margins`` (m, distance of each foot's centre of
+    pressure inside its sole rectangle, negative outside, None when the foot pulls) describe the
+    torque-minimizing feet wrenches of the contact cost; they are not constraints of the
+    problem (the wrench distribution is an equality-constrained least squares), so they are
+    reported for users to judge, and empty in the gravity mode.
+    """
 
     cost: float
     joint_names: tuple[str, ...]
@@ -118,6 +125,8 @@ class Posture:
     com_margin: float
     foot_errors: tuple[tuple[float, float], ...]
     feasible: bool
+    foot_normal_forces: tuple[float | None, ...] = ()
+    cop_margins: tuple[float | None, ...] = ()
 
     def to_json(self) -> dict[str, object]:
         """The JSON object of the CLI output (``P`` in the README)."""
@@ -129,6 +138,8 @@ class Posture:
             'com_margin': self.com_margin,
             'foot_errors': [{'position_m': p, 'rotation_rad': r} for p, r in self.foot_errors],
             'feasible': self.feasible,
+            'foot_normal_forces_n': list(self.foot_normal_forces),
+            'cop_margins_m': list(self.cop_margins),
         }
 
 
@@ -592,7 +603,28 @@ class PostureProblem:
             torques=tuple(float(t) for t in self.torques(q)),
             min_distance=report.min_distance, com_margin=report.com_margin,
             foot_errors=tuple(zip(report.foot_position_errors, report.foot_rotation_errors)),
-            feasible=report.feasible)
+            feasible=report.feasible, **self._contact_report(q))
+
+    def _contact_report(self, q: FloatArray) -> dict[str, tuple[float | None, ...]]:
+        """Normal force and centre-of-pressure margin of each foot (contact mode only)."""
+        if self.settings.cost != 'contact':
+            return {}
+        kin = self._kinematics(q, jacobians=True)
+        gravity = np.asarray(pin.computeGeneralizedGravity(self.model, self.data, q))
+        wrenches, _ = self._contact_wrenches(gravity, kin.foot_jacobians)
+        forces: list[float | None] = []
+        margins: list[float | None] = []
+        for k, foot in enumerate(self.robot.config.feet):
+            force, moment = wrenches[6 * k:6 * k + 3], wrenches[6 * k + 3:6 * k + 6]
+            forces.append(float(force[2]))
+            if force[2] <= 0.0:
+                margins.append(None)
+                continue
+            # Sole frames have their origin on the sole surface, z up: p_cop = (−m_y, m_x)/f_z.
+            cop_x, cop_y = -moment[1] / force[2], moment[0] / force[2]
+            margins.append(float(min(cop_x - foot.sole_x[0], foot.sole_x[1] - cop_x,
+                                     cop_y - foot.sole_y[0], foot.sole_y[1] - cop_y)))
+        return {'foot_normal_forces': tuple(forces), 'cop_margins': tuple(margins)}
 
     # -- search hooks ---------------------------------------------------------------------
 

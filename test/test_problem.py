@@ -168,3 +168,16 @@ def test_nominal_outside_limits_is_clamped_with_warning():
 def test_bad_obstacles_are_refused(bad):
     with pytest.raises(InvalidInputError):
         Obstacle(**bad)
+
+
+def test_contact_report_gives_feet_loads_and_cop_margins():
+    problem = PostureSpec(CONFIG).build()
+    posture = problem.posture(problem.nominal_x)
+    assert len(posture.foot_normal_forces) == 2
+    # Standing symmetric: each foot carries about half the weight, CoP inside the sole.
+    weight = problem.robot.total_mass * 9.81
+    assert sum(posture.foot_normal_forces) == pytest.approx(weight, rel=0.02)
+    assert all(f == pytest.approx(weight / 2, rel=0.2) for f in posture.foot_normal_forces)
+    assert all(m is not None and m > 0 for m in posture.cop_margins)
+    gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build()
+    assert gravity.posture(gravity.nominal_x).foot_normal_forces == ()
