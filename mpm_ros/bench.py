@@ -562,6 +562,32 @@ def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str,
             f"{_fmt(s['mean_best_cost'], 1)} | {_fmt(s['median_best_cost'], 1)} | "
             f"{_fmt(s['median_distinct'], 1)} ({_fmt(s['median_isolated'], 1)} / "
             f"{_fmt(s['median_flat'], 1)}) |")
+    lines += ['', '### Max-σ-Min against the baselines, per budget', '',
+              '| scenario | budget s | lowest mean best cost | mpm / nominal cost | '
+              'mpm / uniform cost | success mpm / nominal / uniform | '
+              'mean distinct mpm / nominal / uniform |',
+              '|---|---|---|---|---|---|---|']
+    cells = {(s['scenario'], s['strategy'], s['budget_s']): s for s in summary}
+    for scenario, budget in sorted({(s['scenario'], s['budget_s']) for s in summary}):
+        here = {k[1]: v for k, v in cells.items() if k[0] == scenario and k[2] == budget}
+        if 'mpm' not in here:
+            continue
+        costs = {k: v['mean_best_cost'] for k, v in here.items()
+                 if math.isfinite(v['mean_best_cost'])}
+        lowest = min(costs, key=lambda k: costs[k]) if costs else '–'
+
+        def ratio(other: str, here: dict[str, Any] = here) -> str:
+            if other not in here:
+                return '–'
+            return _fmt(here['mpm']['mean_best_cost'] / here[other]['mean_best_cost'])
+
+        def triple(name: str, here: dict[str, Any] = here, digits: int = 2) -> str:
+            return ' / '.join(_fmt(here[k][name], digits) if k in here else '–'
+                              for k in STRATEGIES)
+
+        lines.append(f'| {scenario} | {budget:g} | {lowest} | {ratio("nominal")} | '
+                     f'{ratio("uniform")} | {triple("success_rate")} | '
+                     f'{triple("mean_distinct", digits=1)} |')
     if fixed_budget is not None:
         fixed = [s for s in summary if math.isclose(s['budget_s'], fixed_budget)]
         lines += ['', f'### Counts and diversity at {fixed_budget:g} s', '',
