@@ -548,9 +548,27 @@ def _fmt(value: Any, digits: int = 2) -> str:
     return str(value)
 
 
+def superiority(a: Sequence[float], b: Sequence[float]) -> float:
+    """P(an a is lower than a b) over all pairs, ties counting half (Mann–Whitney U / n_a n_b).
+
+    NaN values (runs without a feasible posture) are left out.
+    """
+    a_ok, b_ok = _finite(a), _finite(b)
+    if not a_ok or not b_ok:
+        return math.nan
+    wins = sum(1.0 if x < y else 0.5 if x == y else 0.0 for x in a_ok for y in b_ok)
+    return wins / (len(a_ok) * len(b_ok))
+
+
 def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str, Any]],
-                    fixed_budget: float | None) -> str:
-    """The report's tables (markdown)."""
+                    fixed_budget: float | None,
+                    rows: Sequence[dict[str, str]] = ()) -> str:
+    """The report's tables (markdown); ``rows`` (the runs) add the pairwise cost comparison."""
+    best: dict[tuple[str, str, float], list[float]] = {}
+    for row in rows:
+        if not row['error']:
+            best.setdefault((row['scenario'], row['strategy'], float(row['budget_s'])),
+                            []).append(_float(row['best_cost']))
     lines = ['### Cost and success vs budget (paper Fig. 6)', '',
              '| scenario | strategy | budget s | runs | mean local solves | success | '
              'mean best cost | median best cost | median distinct (isolated / flat) |',
@@ -565,8 +583,8 @@ def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str,
     lines += ['', '### Max-σ-Min against the baselines, per budget', '',
               '| scenario | budget s | lowest mean best cost | mpm / nominal cost | '
               'mpm / uniform cost | success mpm / nominal / uniform | '
-              'mean distinct mpm / nominal / uniform |',
-              '|---|---|---|---|---|---|---|']
+              'mean distinct mpm / nominal / uniform | P(mpm < nominal) | P(mpm < uniform) |',
+              '|---|---|---|---|---|---|---|---|---|']
     cells = {(s['scenario'], s['strategy'], s['budget_s']): s for s in summary}
     for scenario, budget in sorted({(s['scenario'], s['budget_s']) for s in summary}):
         here = {k[1]: v for k, v in cells.items() if k[0] == scenario and k[2] == budget}
@@ -585,9 +603,12 @@ def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str,
             return ' / '.join(_fmt(here[k][name], digits) if k in here else '–'
                               for k in STRATEGIES)
 
+        beats = [_fmt(superiority(best.get((scenario, 'mpm', budget), []),
+                                  best.get((scenario, other, budget), [])))
+                 for other in ('nominal', 'uniform')]
         lines.append(f'| {scenario} | {budget:g} | {lowest} | {ratio("nominal")} | '
                      f'{ratio("uniform")} | {triple("success_rate")} | '
-                     f'{triple("mean_distinct", digits=1)} |')
+                     f'{triple("mean_distinct", digits=1)} | {beats[0]} | {beats[1]} |')
     if fixed_budget is not None:
         fixed = [s for s in summary if math.isclose(s['budget_s'], fixed_budget)]
         lines += ['', f'### Counts and diversity at {fixed_budget:g} s', '',
@@ -630,7 +651,7 @@ def report(out: Path, fixed_budget: float | None) -> list[Path]:
     speed = summarize_speed(speed_rows)
     write_csv(out / 'summary.csv', SUMMARY_FIELDS, summary)
     write_csv(out / 'speed_summary.csv', SPEED_SUMMARY_FIELDS, speed)
-    (out / 'tables.md').write_text(markdown_tables(summary, speed, fixed_budget))
+    (out / 'tables.md').write_text(markdown_tables(summary, speed, fixed_budget, rows))
     written = [out / 'summary.csv', out / 'speed_summary.csv', out / 'tables.md']
     written += plots.write_all(summary, speed, out, fixed_budget)
     return written

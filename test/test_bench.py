@@ -164,3 +164,9 @@ def test_presets_and_progress() -> None:
     quiet.update()
     quiet.close()
     assert silent.getvalue() == ''
+
+
+def test_superiority_is_the_mann_whitney_fraction() -> None:
+    assert bench.superiority([1.0, 2.0], [3.0, math.nan]) == 1.0
+    assert bench.superiority([1.0, 3.0], [2.0, 3.0]) == pytest.approx((1 + 1 + 0 + 0.5) / 4)
+    assert math.isnan(bench.superiority([math.nan], [1.0]))
