@@ -127,7 +127,7 @@ class SqpSettings:
             grows raises μ.
     """
 
-    max_iterations: int = 60
+    max_iterations: int = 80
     trust_radius: float = 0.2
     min_trust_radius: float = 1e-4
     max_trust_radius: float = 0.5
