@@ -72,7 +72,7 @@ class ProblemSettings:
     com_margin: float = 0.02
     self_collision: bool = True
     activation_distance: float = 0.08
-    max_active_pairs: int = 24
+    max_active_pairs: int = 16
     foot_position_tolerance: float = 1e-3
     foot_rotation_tolerance: float = 0.01
     nominal_foot_tolerance: float = 0.02
