@@ -38,6 +38,14 @@ def _scenarios(rows: Sequence[dict[str, Any]]) -> list[str]:
     return sorted({row['scenario'] for row in rows})
 
 
+def _log_if_positive(ax: Any, values: Sequence[float]) -> None:
+    """Log scale when some value can be drawn on it (a run set may have found nothing)."""
+    if any(math.isfinite(v) and v > 0 for v in values):
+        ax.set_yscale('log')
+    else:
+        ax.text(0.5, 0.5, 'no feasible posture found', transform=ax.transAxes, ha='center')
+
+
 def cost_success(summary: Sequence[dict[str, Any]], scenario: str, path: Path) -> Path:
     """Fig. 6 of the paper for one scenario: cost, success and local solves vs budget."""
     rows = [r for r in summary if r['scenario'] == scenario]
@@ -52,11 +60,11 @@ def cost_success(summary: Sequence[dict[str, Any]], scenario: str, path: Path) -
         axes[1].plot(budgets, [r['success_rate'] for r in line], **style)
         axes[2].plot(budgets, [r['mean_solves'] for r in line], **style)
     axes[0].set_ylabel('mean lowest cost found, (N·m)²')
-    axes[0].set_yscale('log')
+    _log_if_positive(axes[0], [r['mean_best_cost'] for r in rows])
     axes[1].set_ylabel('success rate (a feasible posture)')
     axes[1].set_ylim(-0.03, 1.03)
     axes[2].set_ylabel('mean local solves per run')
-    axes[2].set_yscale('log')
+    _log_if_positive(axes[2], [r['mean_solves'] for r in rows])
     runs = sorted({r['runs'] for r in rows})
     ticks = sorted({r['budget_s'] for r in rows})
     for ax in axes:

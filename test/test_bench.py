@@ -170,3 +170,10 @@ def test_superiority_is_the_mann_whitney_fraction() -> None:
     assert bench.superiority([1.0, 2.0], [3.0, math.nan]) == 1.0
     assert bench.superiority([1.0, 3.0], [2.0, 3.0]) == pytest.approx((1 + 1 + 0 + 0.5) / 4)
     assert math.isnan(bench.superiority([math.nan], [1.0]))
+
+
+def test_cost_plot_when_nothing_was_found(tmp_path: Path) -> None:
+    summary = [{'scenario': 'S1', 'strategy': 'mpm', 'budget_s': 0.25, 'runs': 2,
+                'mean_best_cost': math.nan, 'success_rate': 0.0, 'mean_solves': 1.0}]
+    path = plots.cost_success(summary, 'S1', tmp_path / 'empty.png')
+    assert path.read_bytes().startswith(PNG_SIGNATURE)
