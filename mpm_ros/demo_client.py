@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--top', type=int, default=8, help='suggestions printed')
     parser.add_argument('--attach', action='store_true',
                         help='use a running node instead of starting one (its own parameters)')
+    parser.add_argument('--png', metavar='OUT', default=None,
+                        help='save a gallery picture of what the node sent (nominal, local '
+                             'maximum, suggestions) to this PNG')
     return parser
 
 
@@ -114,8 +117,52 @@ def format_suggestions(doc: dict[str, Any], trajectory: Any, nominal: dict[str, 
     return '\n'.join(lines)
 
 
-def run_client(top: int) -> int:
+def save_gallery(path: str, doc: dict[str, Any], trajectory: Any,
+                 messages: dict[str, Any]) -> None:
+    """Draw the received postures with :mod:`mpm_ros.gallery`, as they were sent.
+
+    The scene is the demo's (default robot, its nominal, the shelf). Suggestions stand on their
+    ``~/posture_base_poses``; the nominal and the local maximum (``JointState``: joints only)
+    are placed on the nominal's feet. Costs are Σ effort² (the static torques).
+    """
+    from mpm_ros.gallery import configuration, cost_label, render_postures
+    from mpm_ros.obstacles import Obstacle
+    from mpm_ros.problem import PostureSpec
+    from mpm_ros.robot import default_config_path
+
+    problem = PostureSpec(str(default_config_path()), nominal_joints=tuple(DEMO_NOMINAL.items()),
+                          obstacles=(Obstacle('demo/0', 'box', OBSTACLE_SCALE,
+                                              OBSTACLE_POSITION),)).build()
+    known = problem.robot.joint_index
+
+    def joints(names: Sequence[str], values: Sequence[float]) -> dict[str, float]:
+        return {n: v for n, v in zip(names, values) if n in known}
+
+    panels = []
+    for key, title, note in (('nominal', 'nominal', 'reference: the posture asked for'),
+                             ('maximum', 'local maximum', 'reference')):
+        if (state := messages.get(key)) is not None:
+            cost = sum(t * t for t in state.effort)
+            panels.append((cost_label(title, cost, doc['nominal_cost'] if key == 'maximum'
+                                      else None, note),
+                           configuration(problem, joints(state.name, state.position))))
+    references = len(panels)
+    poses = list(getattr(messages.get('poses'), 'poses', []))
+    for rank, point in enumerate(trajectory.points[:12], start=1):
+        base: tuple[Any, ...] = ()
+        if len(poses) == len(trajectory.points):
+            p, o = poses[rank - 1].position, poses[rank - 1].orientation
+            base = ((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+        panels.append((cost_label(f'#{rank}', sum(t * t for t in point.effort),
+                                  doc['nominal_cost']),
+                       configuration(problem, joints(trajectory.joint_names, point.positions),
+                                     *base)))
+    render_postures(problem, panels, path, reference_panels=references)
+
+
+def run_client(top: int, png: str | None = None) -> int:
     """Publish the demo inputs, call the service, print the suggestions; the exit status."""
+    from geometry_msgs.msg import PoseArray
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
@@ -140,6 +187,20 @@ def run_client(top: int) -> int:
                 received.append(msg)
 
         node.create_subscription(JointTrajectory, f'{NODE}/postures', on_postures, latched)
+        latest: dict[str, Any] = {}  # the gallery's other inputs, by key
+
+        def keep(key: str) -> Any:
+            def store(msg: Any) -> None:
+                with lock:
+                    latest[key] = msg
+            return store
+
+        if png:
+            node.create_subscription(PoseArray, f'{NODE}/posture_base_poses', keep('poses'),
+                                     latched)
+            node.create_subscription(JointState, f'{NODE}/nominal', keep('nominal'), latched)
+            node.create_subscription(JointState, f'{NODE}/local_maximum', keep('maximum'),
+                                     latched)
         client = node.create_client(Trigger, f'{NODE}/suggest_postures')
         spinner = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
         spinner.start()
@@ -190,6 +251,13 @@ def run_client(top: int) -> int:
         with lock:
             trajectory = received[-1]
         print(format_suggestions(doc, trajectory, nominal, top))
+        if png:
+            wait_until(lambda: len(getattr(latest.get('poses'), 'poses', ()))
+                       == len(trajectory.points) and 'nominal' in latest, 5.0)
+            with lock:
+                messages = dict(latest)
+            save_gallery(png, doc, trajectory, messages)
+            print(f'gallery of the suggestions: {png}')
         return 0
     finally:
         node.destroy_node()
@@ -200,9 +268,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mpm-demo``."""
     args = build_parser().parse_args(argv)
     if args.attach:
-        return run_client(args.top)
+        return run_client(args.top, args.png)
     with private_domain(), node_process(args.budget, args.workers):
-        return run_client(args.top)
+        return run_client(args.top, args.png)
 
 
 if __name__ == '__main__':
