@@ -1,20 +1,24 @@
 """Gallery pictures: postures drawn from the robot's geometry, in a grid of labelled panels.
 
 Headless by construction: a bare matplotlib ``Figure`` on the Agg canvas (no pyplot, no display,
-no GPU). Every panel shows one configuration from the same three-quarter view with the same
-scale and limits, so panels compare at a glance:
+no GPU); a 14-panel gallery takes about 1.5 s. Every panel shows one configuration from the same
+three-quarter view (orthographic, from the robot's front right, :data:`VIEW_AZIMUTH_DEG` and
+:data:`VIEW_ELEVATION_DEG`) with the same scale and limits, so panels compare at a glance:
 
-* the robot's visual geometry (boxes, cylinders, spheres; meshes and convex hulls from their
-  triangles or faces), flat-shaded with a Lambert light and drawn back to front (painter's
-  algorithm on an orthographic projection, large faces subdivided so the order is right);
-* the ground tile with a grid, the robot's shadow, the support polygon of the feet (green) and the
-  ground projection of the centre of mass (black dot);
-* the obstacles, semi-transparent blue (:data:`OBSTACLE_RGBA`).
+* the robot's visual geometry (boxes, cylinders, spheres; meshes from their triangles, convex
+  hulls from their faces, anything else as its bounding box), flat-shaded with a Lambert light
+  and drawn back to front (painter's algorithm, large faces cut in cells so the order is right);
+* the ground tile with a 0.2 m grid, the robot's shadow, the support polygon of the feet (green)
+  and the ground projection of the centre of mass (black dot);
+* the obstacles, semi-transparent blue (:data:`OBSTACLE_RGBA`) with darker outlines: what is
+  behind them shows through tinted, what is in front is drawn over them.
 
-Each panel is :data:`PANEL_WIDTH_PX` x :data:`PANEL_HEIGHT_PX` pixels, so a gallery of
-``rows x columns`` panels is exactly ``columns * PANEL_WIDTH_PX`` wide and
-``rows * PANEL_HEIGHT_PX`` high. :func:`render_result` puts the nominal posture and the local
-maximum (tinted reference panels) before the minima, labelled ``#rank  cost (N·m)²``.
+Each panel is :data:`PANEL_WIDTH_PX` x :data:`PANEL_HEIGHT_PX` pixels (the label in its top
+:data:`TITLE_PX`), so a gallery of ``rows x columns`` panels is exactly
+``columns * PANEL_WIDTH_PX`` wide and ``rows * PANEL_HEIGHT_PX`` high; unused cells of the last
+row stay white. :func:`render_result` puts the nominal posture and the local maximum (tinted
+reference panels) before the minima, labelled ``#rank  cost (N·m)²``. :func:`configuration`
+rebuilds a full q from joint values (e.g. ROS messages) for :func:`render_postures`.
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ GROUND_HALF_SIDE_M = 0.55
 MAX_CELL_M = 0.07
 CYLINDER_SEGMENTS = 20
 SPHERE_RINGS = 10
+MAX_MESH_TRIANGLES = 3000
 AMBIENT = 0.38
 SUN_ELEVATION_DEG = 68.0
 OPAQUE_SEAM_PT = 0.8
@@ -226,7 +231,8 @@ def shape_faces(geometry: coal.CollisionGeometry, cell: float = MAX_CELL_M) -> l
     """Faces of a coal shape in its own frame; unknown shapes become their bounding box.
 
     Boxes, cylinders and spheres are cut in cells of at most ``cell`` metres (inf: whole faces)
-    so that sorting faces by their centres draws them in the right order.
+    so that sorting faces by their centres draws them in the right order. Meshes of more than
+    :data:`MAX_MESH_TRIANGLES` triangles are drawn as their convex hull.
     """
     if isinstance(geometry, coal.Box):
         return _box(np.asarray(geometry.halfSide, dtype=float), cell)
@@ -234,6 +240,10 @@ def shape_faces(geometry: coal.CollisionGeometry, cell: float = MAX_CELL_M) -> l
         return _cylinder(float(geometry.radius), float(geometry.halfLength), cell)
     if isinstance(geometry, coal.Sphere):
         return _sphere(float(geometry.radius), cell)
+    if isinstance(geometry, coal.BVHModelBase) and geometry.num_tris > MAX_MESH_TRIANGLES:
+        hull = geometry.clone()  # too many to sort and draw quickly: its convex hull instead
+        hull.buildConvexHull(False, 'Qt')
+        return shape_faces(hull.convex, cell)
     if isinstance(geometry, coal.BVHModelBase) and geometry.num_tris > 0:
         vertices = np.asarray(geometry.vertices(), dtype=float)
         triangles = np.array([[t[0], t[1], t[2]] for t in

@@ -9,6 +9,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from mpm_ros import gallery
 from mpm_ros.cli import run
 from mpm_ros.gallery import (
     DPI,
@@ -195,7 +196,7 @@ def cube_mesh():
     return mesh
 
 
-def test_meshes_hulls_and_other_shapes_become_faces():
+def test_meshes_hulls_and_other_shapes_become_faces(monkeypatch):
     mesh = cube_mesh()
     (triangles,) = shape_faces(mesh)
     assert triangles.vertices.shape == (12, 3, 3)
@@ -205,6 +206,9 @@ def test_meshes_hulls_and_other_shapes_become_faces():
     normals = np.concatenate([b.normals for b in hull])
     assert len(faces) == 6 and all(len(b.vertices[0]) == 4 for b in hull)
     assert np.all(np.einsum('ij,ij->i', faces, normals) > 0.09)  # outward, 0.1 m away
+    monkeypatch.setattr(gallery, 'MAX_MESH_TRIANGLES', 10)
+    big = shape_faces(cube_mesh())  # 12 > 10 triangles: its hull, 6 squares
+    assert sum(len(b.vertices) for b in big) == 6
     capsule = shape_faces(coal.Capsule(0.1, 0.4))  # drawn as its bounding box
     corners = np.concatenate([b.vertices.reshape(-1, 3) for b in capsule])
     assert np.allclose(corners.max(axis=0), [0.1, 0.1, 0.3])
