@@ -14,7 +14,7 @@ $(STAMP): setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/mpm-demo
+	$(BIN)/mpm-demo --png suggestions.png
 
 lint: $(STAMP)
 	$(BIN)/ruff check mpm_ros test urdf setup.py
