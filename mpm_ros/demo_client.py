@@ -31,7 +31,7 @@ import threading
 import time
 from typing import Any
 
-DEMO_NOMINAL = {'fl_hip_pitch': 0.5, 'fr_hip_pitch': 0.5}  # both arms raised forwards
+DEMO_NOMINAL = {'fl_hip_pitch': 0.5, 'fr_hip_pitch': 0.5}  # arms swung back, off the shelf
 # A shelf in front of the robot at arm height: marker demo/0, a box (metres).
 OBSTACLE_POSITION = (0.45, 0.0, 0.8)
 OBSTACLE_SCALE = (0.3, 0.8, 0.1)
@@ -222,7 +222,7 @@ def run_client(top: int, png: str | None = None) -> int:
         box.pose.orientation.w = 1.0
         box.scale.x, box.scale.y, box.scale.z = OBSTACLE_SCALE
         obstacles_pub.publish(MarkerArray(markers=[box]))
-        print(f'published a nominal posture ({", ".join(DEMO_NOMINAL)} raised) and obstacle '
+        print(f'published a nominal posture ({", ".join(DEMO_NOMINAL)} swung back) and obstacle '
               f'demo/0 (box {OBSTACLE_SCALE} m at {OBSTACLE_POSITION})',
               flush=True)
 
