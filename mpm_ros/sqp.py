@@ -28,6 +28,7 @@ tests can inspect the matrices.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import logging
 import math
 import signal
 import time
@@ -42,6 +43,7 @@ from mpm_ros.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 PROBE_HESSIAN_SCALE = 1e-3
+logger = logging.getLogger('mpm_ros.sqp')
 OSQP_SIGINT = int(osqp.constant('OSQP_SIGINT'))
 # Solved, solved inaccurate, or out of ADMM iterations: any finite iterate is a usable step
 # direction, because the SQP judges every step by the exact merit before taking it.
@@ -267,6 +269,13 @@ class _OsqpWorkspace:
         ax = qp.A[self._a_index]
         lower = np.maximum(qp.lower, -osqp.constant('OSQP_INFTY'))
         upper = np.minimum(qp.upper, osqp.constant('OSQP_INFTY'))
+        if not (np.all(lower <= upper) and np.all(np.isfinite(qp.q))
+                and np.all(np.isfinite(px)) and np.all(np.isfinite(ax))):
+            # OSQP would refuse the data (and print to stdout): count it as a failed QP.
+            logger.debug('QP data refused: l > u in rows %s, finite q/P/A: %s/%s/%s',
+                         np.flatnonzero(~(lower <= upper))[:5], np.all(np.isfinite(qp.q)),
+                         np.all(np.isfinite(px)), np.all(np.isfinite(ax)))
+            return None
         if self._solver is None:
             p_mat = sparse.csc_matrix(
                 (px, self._p_pattern.indices, self._p_pattern.indptr), shape=qp.P.shape)
