@@ -5,7 +5,8 @@ Subscriptions: ``nominal_joint_states`` (sensor_msgs/JointState), ``obstacles``
 (std_msgs/String, transient local). Services: ``~/suggest_postures`` and ``~/cancel``
 (std_srvs/Trigger). Publications (reliable, transient local, depth 1): ``~/postures``
 (trajectory_msgs/JointTrajectory), ``~/posture_base_poses`` (geometry_msgs/PoseArray),
-``~/nominal`` and ``~/local_maximum`` (sensor_msgs/JointState).
+``~/nominal`` and ``~/local_maximum`` (sensor_msgs/JointState), ``~/posture_markers``
+(visualization_msgs/MarkerArray: ghost robots of the postures, for RViz or Foxglove).
 
 The node is thin: message validation lives in :mod:`mpm_ros.conversions`, the search in
 :mod:`mpm_ros.strategies`. Subscriptions are raw so that oversized messages are refused before
@@ -52,13 +53,16 @@ from visualization_msgs.msg import MarkerArray
 from mpm_ros.conversions import (
     MAX_JOINT_STATE_BYTES,
     MAX_MARKER_ARRAY_BYTES,
+    MAX_MARKER_POSTURES,
     MAX_ROBOT_DESCRIPTION_BYTES,
+    POSTURE_MARKER_SPACING_M,
     ObstacleKey,
     apply_marker_array,
     check_robot_description,
     deserialize_bounded,
     nominal_from_joint_state,
     obstacle_name,
+    posture_markers,
     posture_to_joint_state,
     postures_to_pose_array,
     postures_to_trajectory,
@@ -70,7 +74,14 @@ from mpm_ros.minima import Minimum
 from mpm_ros.obstacles import Obstacle
 from mpm_ros.problem import COST_MODES, Posture, PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.robot import RobotModel, default_config_path, load_robot_config
-from mpm_ros.strategies import MAX_BUDGET_S, STRATEGIES, LocalSolve, RunConfig, Search
+from mpm_ros.strategies import (
+    MAX_BUDGET_S,
+    STRATEGIES,
+    LocalSolve,
+    RunConfig,
+    RunResult,
+    Search,
+)
 
 NODE_NAME = 'posture_suggester'
 EXECUTOR_THREADS = 4  # a running request, a busy answer, the subscriptions, cancel
@@ -82,8 +93,11 @@ INPUT_WARNINGS_KEPT = 20
 # Anytime republishing recomputes the whole message; at most this often keeps a long request
 # with many minima from spending its budget on messages.
 REPUBLISH_INTERVAL_S = 0.2
+# The ghost robots cost about 6 ms per posture to build: republished less often.
+MARKER_REPUBLISH_INTERVAL_S = 1.0
 SHUTDOWN_WAIT_S = 0.8
 SPIN_PERIOD_S = 0.1
+MALLOC_ARENAS = 2
 INPUT_TOPICS = ('nominal_joint_states', 'obstacles', 'robot_description')
 
 RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -140,6 +154,12 @@ PARAMETERS: dict[str, _Declared] = {
     'com_margin': _Declared(0.02, 'Distance the COM projection keeps inside the support '
                             'polygon, m.', low=0.0, high=0.5),
     'self_collision': _Declared(True, 'Check robot-robot collision pairs.'),
+    'marker_spacing': _Declared(
+        POSTURE_MARKER_SPACING_M, 'Distance along world y between the ghost robots of '
+        '~/posture_markers, m; 0 overlays them at their own poses.', low=0.0, high=20.0),
+    'marker_postures': _Declared(
+        MAX_MARKER_POSTURES, 'Ghost robots drawn on ~/posture_markers (the cheapest first); '
+        '0: none (only the status line).', low=0, high=100),
 }
 
 
@@ -178,13 +198,16 @@ def problem_settings(values: dict[str, Any]) -> ProblemSettings:
 class _AnytimePublisher:
     """Publishes the minima found so far while a request runs, and once at its end."""
 
-    def __init__(self, node: PostureSuggester, problem: PostureProblem, frame_id: str) -> None:
+    def __init__(self, node: PostureSuggester, problem: PostureProblem, frame_id: str,
+                 budget_s: float) -> None:
         self._node = node
         self._problem = problem
         self._frame_id = frame_id
+        self._deadline = time.monotonic() + budget_s
         # Minimum.solve_index is unique within a run, and a minimum's x never changes.
         self._postures: dict[int, Posture] = {}
         self._last_publish: float | None = None
+        self._last_markers: float | None = None
         self.published = 0
         self.error: str | None = None
 
@@ -212,16 +235,35 @@ class _AnytimePublisher:
             self._last_publish = now
             self._node.publish_postures(postures, self._frame_id)
             self.published += 1
+            if self._last_markers is None or \
+                    now - self._last_markers >= MARKER_REPUBLISH_INTERVAL_S:
+                self._last_markers = now
+                left = max(0.0, self._deadline - now)
+                self._node.publish_markers(
+                    postures, self._frame_id, self._problem.robot,
+                    f'searching: {len(postures)} postures, best {postures[0].cost:.0f} '
+                    f'(N·m)², {left:.1f} s left')
         except Exception as exc:  # noqa: BLE001 - an exception here would end the search
             if self.error is None and self._node.context.ok():
                 self.error = f'anytime publication failed: {type(exc).__name__}: {exc}'
                 self._node.get_logger().error(self.error)
 
-    def finish(self, minima: Sequence[Minimum]) -> list[Posture]:
+    def finish(self, minima: Sequence[Minimum], result: RunResult) -> list[Posture]:
         """Publish the final result; returns its postures."""
         postures = self.postures(minima)
         self._node.publish_postures(postures, self._frame_id)
         self.published += 1
+        stats = result.stats
+        found = f'{len(postures)} postures' if postures else 'no feasible posture'
+        try:
+            self._node.publish_markers(
+                postures, self._frame_id, self._problem.robot,
+                f'{found} in {stats.elapsed_s:.1f} s ({stats.local_solves} local solves, '
+                f'stopped by {result.stop_reason})')
+        except Exception as exc:  # noqa: BLE001 - the pictures must not cost the answer
+            if self.error is None:
+                self.error = f'marker publication failed: {type(exc).__name__}: {exc}'
+                self._node.get_logger().error(self.error)
         return postures
 
 
@@ -266,9 +308,8 @@ class PostureSuggester(Node):
             self._robot = self._load_robot(self._values)
 
         workers = run_config(self._values).effective_workers
-        if workers > 1:
-            # Spawn now, so the first request does not pay for interpreter start-ups.
-            self._search.pool.ensure(workers - 1)
+        # Spawn now, so the first request does not pay for interpreter start-ups.
+        self._search.warm(workers)
 
         inputs = MutuallyExclusiveCallbackGroup()
         description_group = MutuallyExclusiveCallbackGroup()
@@ -292,6 +333,7 @@ class PostureSuggester(Node):
         self._poses_pub = self.create_publisher(PoseArray, '~/posture_base_poses', RESULT_QOS)
         self._nominal_pub = self.create_publisher(JointState, '~/nominal', RESULT_QOS)
         self._maximum_pub = self.create_publisher(JointState, '~/local_maximum', RESULT_QOS)
+        self._markers_pub = self.create_publisher(MarkerArray, '~/posture_markers', RESULT_QOS)
         self.create_service(Trigger, '~/suggest_postures', self._on_suggest,
                             callback_group=requests)
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=cancels)
@@ -392,25 +434,25 @@ class PostureSuggester(Node):
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def _input_warning(self, text: str) -> None:
-        with self._state_lock:
-            self._input_warnings.append(text)
-        # One site, throttled: a hostile publisher must not flood the log.
-        self.get_logger().warning(text, throttle_duration_sec=1.0)
-
-    def _guarded(self, what: str, work: Callable[[], None]) -> None:
+    def _guarded(self, what: str, work: Callable[[], list[str]]) -> None:
+        warnings: list[str] = []
         try:
-            work()
+            warnings = work()
         except MpmError as exc:
-            self._input_warning(str(exc))
+            warnings = [str(exc)]
         except Exception:  # noqa: BLE001 - a subscription callback must never kill the node
             self.get_logger().error(f'{what} callback failed:\n{traceback.format_exc()}')
         finally:
+            # Together: a request sees a message counted exactly when it sees its warnings.
             with self._state_lock:
+                self._input_warnings.extend(warnings)
                 self._received[what] += 1
+        for text in warnings:
+            # One site, throttled: a hostile publisher must not flood the log.
+            self.get_logger().warning(text, throttle_duration_sec=1.0)
 
     def _on_joint_state(self, data: bytes) -> None:
-        def work() -> None:
+        def work() -> list[str]:
             msg = deserialize_bounded(data, JointState, MAX_JOINT_STATE_BYTES, 'JointState')
             robot = self._robot
             if robot is None:
@@ -420,12 +462,11 @@ class PostureSuggester(Node):
                                                         robot.upper)
             with self._state_lock:
                 self._nominal.update(values)
-            for warning in warnings:
-                self._input_warning(warning)
+            return warnings
         self._guarded('nominal_joint_states', work)
 
     def _on_markers(self, data: bytes) -> None:
-        def work() -> None:
+        def work() -> list[str]:
             msg = deserialize_bounded(data, MarkerArray, MAX_MARKER_ARRAY_BYTES, 'MarkerArray')
             with self._state_lock:
                 world_frame = self._values['world_frame']
@@ -433,12 +474,11 @@ class PostureSuggester(Node):
             obstacles, warnings = apply_marker_array(msg, current, world_frame)
             with self._state_lock:
                 self._obstacles = obstacles
-            for warning in warnings:
-                self._input_warning(warning)
+            return warnings
         self._guarded('obstacles', work)
 
     def _on_robot_description(self, data: bytes) -> None:
-        def work() -> None:
+        def work() -> list[str]:
             # The string's own bytes plus the CDR length prefix and padding.
             msg = deserialize_bounded(data, String, MAX_ROBOT_DESCRIPTION_BYTES + 16,
                                       'robot_description')
@@ -452,6 +492,7 @@ class PostureSuggester(Node):
             self.get_logger().info(
                 f'robot_description: {robot.config.name} config, {len(robot.joint_names)} '
                 f'joints')
+            return []
         self._guarded('robot_description', work)
 
     # -- outputs --------------------------------------------------------------------------
@@ -463,6 +504,16 @@ class PostureSuggester(Node):
         names = postures[0].joint_names if postures else (robot.joint_names if robot else ())
         self._postures_pub.publish(postures_to_trajectory(postures, names, frame_id, stamp))
         self._poses_pub.publish(postures_to_pose_array(postures, frame_id, stamp))
+
+    def publish_markers(self, postures: Sequence[Posture], frame_id: str, robot: RobotModel,
+                        status: str | None = None) -> None:
+        """Publish ``~/posture_markers``: DELETEALL, then the ghosts of ``postures``."""
+        with self._state_lock:
+            spacing = float(self._values['marker_spacing'])
+            shown = int(self._values['marker_postures'])
+        self._markers_pub.publish(posture_markers(
+            postures, robot, frame_id, self.get_clock().now().to_msg(), spacing=spacing,
+            max_postures=shown, status=status))
 
     def _publish_joint_state(self, publisher: Any, posture: Posture, frame_id: str) -> None:
         publisher.publish(posture_to_joint_state(posture, self.get_clock().now().to_msg(),
@@ -530,13 +581,14 @@ class PostureSuggester(Node):
         except MpmError as exc:
             # Suggestions made before this input may collide with it: withdraw them.
             self.publish_postures([], frame_id)
+            self.publish_markers([], frame_id, robot, 'unusable input: no suggestions')
             return False, {'error': f'unusable input: {exc}', 'obstacles': names,
                            'input_warnings': input_warnings}
         nominal_posture = problem.posture(problem.nominal_x)
         self._publish_joint_state(self._nominal_pub, nominal_posture, frame_id)
-        anytime = _AnytimePublisher(self, problem, frame_id)
+        anytime = _AnytimePublisher(self, problem, frame_id, config.budget_s)
         result = self._search.run(spec, config, on_solve=anytime.on_solve, cancel=cancel)
-        postures = anytime.finish(result.minima)
+        postures = anytime.finish(result.minima, result)
         maximum = result.local_maximum
         if maximum is not None and np.all(np.isfinite(maximum.x)):
             self._publish_joint_state(self._maximum_pub, problem.posture(maximum.x), frame_id)
@@ -590,10 +642,16 @@ def _take_sigint() -> threading.Event:
     it stays pending until ``sigwait`` takes it here. Threads inherit the mask of their creator
     but rclpy starts threads when imported, so the mask must be set before the interpreter
     starts: the first call re-executes the node with SIGINT blocked (the mask survives exec;
-    worker processes inherit it too, and the node stops them). SIGTERM is left to rclpy.
+    worker processes inherit it too, and the node stops them). SIGTERM is left to rclpy. The
+    re-execution also limits glibc's malloc arenas (``MALLOC_ARENA_MAX``, unless set).
     """
     if signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, ()):
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # glibc gives every thread that allocates its own heap ("arena"); the executor's
+        # threads each build problems and messages, and their arenas each keep a high-water
+        # mark of fragmented memory: with the default 8 per core the node settled about 35 MB
+        # higher over a 400-request soak. Read by glibc at start, hence set for the exec.
+        os.environ.setdefault('MALLOC_ARENA_MAX', str(MALLOC_ARENAS))
         sys.stdout.flush()
         sys.stderr.flush()
         os.execv(sys.executable, [sys.executable, '-m', 'mpm_ros.node', *sys.argv[1:]])

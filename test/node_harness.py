@@ -52,6 +52,15 @@ def wait_future(future: Future, timeout: float, what: str) -> Any:
     return future.result()
 
 
+def served(response: Trigger.Response, doc: dict[str, Any]) -> bool:
+    """The node answered the request normally: postures, or none feasible within the budget.
+
+    For tests about input handling: whether the search finds a posture in a short budget on a
+    loaded 2-core machine is the search's business, not theirs.
+    """
+    return bool(response.success) or str(doc.get('error', '')).startswith('no feasible posture')
+
+
 class Collector:
     """Every message of a topic, with its arrival time (monotonic)."""
 

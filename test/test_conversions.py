@@ -19,8 +19,11 @@ from mpm_ros.conversions import (
     apply_marker_array,
     check_robot_description,
     deserialize_bounded,
+    geometry_marker,
     nominal_from_joint_state,
     obstacle_from_marker,
+    posture_marker_ns,
+    posture_markers,
     posture_to_joint_state,
     postures_to_pose_array,
     postures_to_trajectory,
@@ -28,7 +31,7 @@ from mpm_ros.conversions import (
 )
 from mpm_ros.errors import InvalidInputError, RobotModelError
 from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import Posture
+from mpm_ros.problem import Posture, PostureSpec
 from mpm_ros.robot import default_config_path
 
 NAMES = ('a', 'b', 'c')
@@ -326,3 +329,95 @@ def test_postures_to_pose_array_and_joint_state():
 def test_json_has_no_non_finite_numbers():
     text = to_json({'a': math.inf, 'b': [math.nan, 1.5], 'c': {'d': -math.inf}})
     assert json.loads(text) == {'a': None, 'b': [None, 1.5], 'c': {'d': None}}
+
+
+# -- ghost robots (~/posture_markers) ---------------------------------------------------------
+
+
+@pytest.fixture(scope='module')
+def robot():
+    return PostureSpec(config_path=str(default_config_path())).robot()
+
+
+def robot_posture(robot, cost, raise_arm=0.0):
+    q = robot.nominal_configuration()
+    q[7 + robot.joint_index['fl_hip_pitch']] = raise_arm
+    return Posture(cost=cost, joint_names=robot.joint_names,
+                   positions=tuple(float(v) for v in q[7:]),
+                   base_position=tuple(float(v) for v in q[:3]),
+                   base_orientation_xyzw=tuple(float(v) for v in q[3:7]),
+                   torques=(0.0,) * len(robot.joint_names), min_distance=0.1, com_margin=0.05,
+                   foot_errors=((0.0, 0.0), (0.0, 0.0)), feasible=True)
+
+
+def by_ns(msg):
+    groups = {}
+    for m in msg.markers[1:]:
+        groups.setdefault(m.ns, []).append(m)
+    return groups
+
+
+def test_posture_markers_counts_ids_namespaces_frames(robot):
+    postures = [robot_posture(robot, c, 0.1 * c) for c in (10.0, 20.0, 35.0)]
+    stamp = Time(sec=3)
+    msg = posture_markers(postures, robot, 'map', stamp, spacing=2.0, status='3 postures')
+    n_geoms = robot.visual_model.ngeoms
+    first = msg.markers[0]
+    assert first.action == Marker.DELETEALL and first.ns == ''
+    assert len(msg.markers) == 1 + 3 * n_geoms + 3 + 1
+    assert all(m.header.frame_id == 'map' and m.header.stamp == stamp for m in msg.markers)
+    groups = by_ns(msg)
+    assert sorted(groups) == ['labels', 'posture_1', 'posture_2', 'posture_3', 'status']
+    for rank in (1, 2, 3):
+        ghost = groups[posture_marker_ns(rank)]
+        assert [m.id for m in ghost] == list(range(n_geoms))
+        assert {m.type for m in ghost} <= {Marker.CUBE, Marker.CYLINDER, Marker.SPHERE}
+        assert all(m.action == Marker.ADD and 0.0 < m.color.a < 1.0 for m in ghost)
+        assert all(m.scale.x > 0 and m.scale.y > 0 and m.scale.z > 0 for m in ghost)
+    labels = groups['labels']
+    assert [m.id for m in labels] == [1, 2, 3]
+    assert all(m.type == Marker.TEXT_VIEW_FACING for m in labels)
+    assert labels[0].text.startswith('#1') and '10 ' in labels[0].text
+    assert labels[2].text.startswith('#3') and '35 ' in labels[2].text
+    assert groups['status'][0].text == '3 postures'
+    # Cheapest green, most expensive red.
+    c1, c3 = groups['posture_1'][0].color, groups['posture_3'][0].color
+    assert (c1.r, c1.g) == (0.0, 1.0) and (c3.r, c3.g) == (1.0, 0.0)
+
+
+def test_posture_markers_placed_by_kinematics_side_by_side(robot):
+    import pinocchio as pin
+    postures = [robot_posture(robot, 1.0, 0.8), robot_posture(robot, 2.0, 0.8)]
+    groups = by_ns(posture_markers(postures, robot, 'world', Time(), spacing=1.5))
+    data, geom_data = robot.model.createData(), robot.visual_model.createData()
+    q = robot.nominal_configuration()
+    q[7 + robot.joint_index['fl_hip_pitch']] = 0.8
+    pin.forwardKinematics(robot.model, data, q)
+    pin.updateGeometryPlacements(robot.model, data, robot.visual_model, geom_data)
+    for index in range(robot.visual_model.ngeoms):
+        expected = geom_data.oMg[index].translation
+        for rank, shift in ((1, 0.0), (2, 1.5)):
+            p = groups[posture_marker_ns(rank)][index].pose.position
+            assert (p.x, p.y, p.z) == pytest.approx(
+                (expected[0], expected[1] + shift, expected[2]), abs=1e-9)
+
+
+def test_posture_markers_capped_and_empty(robot):
+    postures = [robot_posture(robot, float(c)) for c in range(5)]
+    msg = posture_markers(postures, robot, 'world', Time(), max_postures=2)
+    assert sorted(by_ns(msg)) == ['labels', 'posture_1', 'posture_2']
+    empty = posture_markers([], robot, 'world', Time())
+    assert [m.action for m in empty.markers] == [Marker.DELETEALL]
+
+
+def testgeometry_markers_of_other_shapes():
+    import coal
+    import pinocchio as pin
+    place = pin.SE3(np.eye(3), np.array([1.0, 2.0, 3.0]))
+    sphere = geometry_marker(coal.Sphere(0.2), place)
+    assert sphere.type == Marker.SPHERE and sphere.scale.x == pytest.approx(0.4)
+    capsule = geometry_marker(coal.Capsule(0.1, 0.6), place)
+    assert capsule.type == Marker.CYLINDER and capsule.scale.z == pytest.approx(0.8)
+    cone = geometry_marker(coal.Cone(0.1, 0.4), place)
+    assert cone.type == Marker.CUBE and cone.scale.z == pytest.approx(0.4)
+    assert (cone.pose.position.x, cone.pose.position.z) == pytest.approx((1.0, 3.0))

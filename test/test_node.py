@@ -14,7 +14,7 @@ import time
 from geometry_msgs.msg import PoseArray
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from node_harness import NOMINAL, Client, Collector, marker, wait_future, wait_until
+from node_harness import NOMINAL, Client, Collector, marker, served, wait_future, wait_until
 import pytest
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
@@ -30,7 +30,7 @@ from mpm_ros.robot import default_config_path
 
 BUDGET_S = 1.0
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
-             'strategy': 'mpm'}
+             'strategy': 'mpm', 'marker_postures': 10, 'marker_spacing': 1.5}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
 
 
@@ -150,6 +150,68 @@ def test_suggest_publishes_postures_poses_nominal_and_local_maximum(ros):
     assert sum(t * t for t in maximum_msg.effort) >= doc['nominal_cost'] * (1 - 1e-6)
 
 
+def displayed(messages: list[MarkerArray]) -> dict[tuple[str, int], Marker]:
+    """What a marker display shows after ``messages``, with RViz 2 semantics."""
+    shown: dict[tuple[str, int], Marker] = {}
+    for msg in messages:
+        for m in msg.markers:
+            if m.action == Marker.DELETEALL:
+                shown = {k: v for k, v in shown.items() if m.ns and k[0] != m.ns}
+            elif m.action == Marker.DELETE:
+                shown.pop((m.ns, m.id), None)
+            else:
+                shown[(m.ns, m.id)] = m
+    return shown
+
+
+def final_markers(collector: Collector, start: int, doc: dict) -> list[MarkerArray]:
+    """The marker arrays since ``start`` up to the final one of the request summarized by doc."""
+    head = f'{doc["postures"]} postures in '
+    tail = f'({doc["local_solves"]} local solves, stopped by {doc["stop_reason"]})'
+
+    def final(msg: MarkerArray) -> bool:
+        return any(m.ns == 'status' and m.text.startswith(head) and m.text.endswith(tail)
+                   for m in msg.markers)
+    wait_until(lambda: any(final(msg) for _, msg in collector.since(start)), 10.0,
+               'the final posture markers')
+    messages = [msg for _, msg in collector.since(start)]
+    return messages[:[final(msg) for msg in messages].index(True) + 1]
+
+
+def test_posture_markers_are_replaced_on_every_result(ros):
+    client = ros.client
+    markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
+    n_geoms = ros.node.robot().visual_model.ngeoms
+    assert client.set_parameters(marker_postures=3, time_budget=1.5)[0].successful
+    start = markers.count()
+    response, doc = client.suggest()
+    assert response.success, doc
+    first = final_markers(markers, start, doc)
+    shown_first = min(doc['postures'], 3)
+    for msg in first:
+        assert msg.markers[0].action == Marker.DELETEALL and msg.markers[0].ns == ''
+        assert all(m.header.frame_id == 'world' for m in msg.markers)
+    final = first[-1]
+    ghosts = [m for m in final.markers if m.ns.startswith('posture_')]
+    assert len(ghosts) == shown_first * n_geoms
+    assert sorted({m.ns for m in ghosts}) == [f'posture_{k}' for k in range(1, shown_first + 1)]
+    labels = sorted(m.id for m in final.markers if m.ns == 'labels')
+    assert labels == list(range(1, shown_first + 1))
+    assert any(m.ns == 'status' and m.text.startswith(f'{doc["postures"]} postures')
+               for m in final.markers)
+    # A smaller result: nothing of the first stays on a display.
+    results = client.set_parameters(max_postures=1, time_budget=2.0)
+    assert all(r.successful for r in results)
+    start = markers.count()
+    response, doc = client.suggest()
+    assert response.success and doc['postures'] == 1, doc
+    shown = displayed(first + final_markers(markers, start, doc))
+    expected = {('posture_1', i) for i in range(n_geoms)} | {('labels', 1), ('status', 0)}
+    assert set(shown) == expected
+    if shown_first > 1:
+        assert ('posture_2', 0) not in shown, 'a stale ghost of the previous result'
+
+
 def test_late_joiner_receives_the_last_result(ros):
     response, doc = ros.client.suggest()
     assert response.success, doc
@@ -162,6 +224,7 @@ def test_late_joiner_receives_the_last_result(ros):
 def test_postures_republished_as_minima_arrive(ros):
     client = ros.client
     assert client.set_parameters(time_budget=2.0)[0].successful
+    markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
     before = client.postures.count()
     response, doc = client.suggest()
     assert response.success, doc
@@ -175,6 +238,9 @@ def test_postures_republished_as_minima_arrive(ros):
     assert sizes == sorted(sizes) and 1 <= sizes[0] <= sizes[-1] == doc['postures']
     stamps = [(m.header.stamp.sec, m.header.stamp.nanosec) for m in received]
     assert stamps == sorted(stamps)
+    # The ghost robots follow, with a progress line while the request runs.
+    status = [m.text for _, msg in markers.since(0) for m in msg.markers if m.ns == 'status']
+    assert any(t.startswith('searching: ') and 's left' in t for t in status), status
 
 
 def test_second_call_is_busy_and_cancel_returns_what_was_found(ros):
@@ -217,7 +283,7 @@ def test_unusable_joint_states_are_refused_and_the_next_request_works(ros, names
     ros.joints(names, positions)
     assert ros.node.nominal_overrides() == before
     response, doc = ros.client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
     assert any(reason in w for w in doc['input_warnings']), doc['input_warnings']
 
 
@@ -229,7 +295,7 @@ def test_unknown_joints_ignored_and_out_of_limit_values_clamped(ros):
     assert ros.node.nominal_overrides()['fl_ankle_roll'] == pytest.approx(robot.upper[i])
     count = published.count()
     response, doc = ros.client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
     warnings = ' '.join(doc['input_warnings'])
     assert "'no_such_joint'" in warnings and 'clamped' in warnings
     msg = published.wait(count + 1)
@@ -249,7 +315,7 @@ def test_unusable_markers_are_refused_and_the_next_request_works(ros, bad, reaso
     ros.markers(bad)
     assert not ros.node.obstacles()
     response, doc = ros.client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
     assert doc['obstacles'] == []
     assert any(reason in w for w in doc['input_warnings']), doc['input_warnings']
 
@@ -263,7 +329,7 @@ def test_absurd_marker_counts_are_capped_or_refused(ros):
     ros.markers(marker('many', action=Marker.DELETEALL))
     assert not ros.node.obstacles()
     response, doc = ros.client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
     warnings = ' '.join(doc['input_warnings'])
     assert 'only the first 1000' in warnings and 'larger than' in warnings
 
@@ -288,6 +354,9 @@ def test_obstacle_in_the_nominal_posture_is_named_then_deleted(ros):
     assert "obstacle 'ns/3'" in doc['error'] and 'penetrate' in doc['error']
     # Earlier suggestions may collide with the new obstacle: they are withdrawn.
     assert len(client.postures.wait(before + 1).points) == 0
+    ghosts = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers').wait(1)
+    assert ghosts.markers[0].action == Marker.DELETEALL
+    assert [m.ns for m in ghosts.markers[1:]] == ['status'], 'no ghost of an old result'
     ros.markers(marker('ns', 3, action=Marker.DELETE))
     response, doc = client.suggest()
     assert response.success, doc
