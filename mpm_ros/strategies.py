@@ -248,10 +248,17 @@ def _worker_main(tasks: Any, results: Any, stop: Any, counter: Any) -> None:
     stops its workers itself) and exits on its own when its parent dies, even by SIGKILL.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
+    # The parent's sentinel (a pipe end only the parent holds) closes the moment it dies, even
+    # by SIGKILL and before it is reaped; the parent pid alone would not tell a zombie apart.
+    parent = mp.parent_process()
 
     def orphaned() -> bool:
-        return os.getppid() != parent
+        if parent is None or parent.is_alive():
+            return False
+        # Nobody reads the results any more: exiting must not wait to flush them into a pipe
+        # that may be full.
+        results.cancel_join_thread()
+        return True
 
     def should_stop() -> bool:
         return bool(stop.is_set()) or orphaned()
