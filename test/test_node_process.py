@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 import signal
@@ -10,11 +11,12 @@ import sys
 import threading
 import time
 
-from node_harness import Client, Collector, marker, wait_until
+from node_harness import Client, Collector, marker, served, wait_until
 import pytest
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -128,15 +130,19 @@ def test_request_across_processes_with_two_workers(node_process):
 
 def test_absurd_messages_are_refused_unread_and_the_node_keeps_serving(node_process):
     client = node_process.client
+    topics = ('nominal_joint_states', 'obstacles')
+    response, doc = client.suggest()
+    # Other tests of this module's node publish too: count from here.
+    before = {t: doc['inputs_received'][t] for t in topics}
     client.publish_joints([f'j{i}' for i in range(1_000_000)], [0.0] * 1_000_000)
     client.publish_markers(*[Marker(ns='flood', id=i, type=Marker.CUBE)
                              for i in range(100_000)])
     warnings: list[str] = []
     for _ in range(30):
         response, doc = client.suggest()
-        assert response.success, doc
+        assert served(response, doc), doc
         warnings += doc['input_warnings']
-        if all(doc['inputs_received'][t] >= 1 for t in ('nominal_joint_states', 'obstacles')):
+        if all(doc['inputs_received'][t] > before[t] for t in topics):
             break
     refused = [w for w in warnings if ' MiB ignored: larger than the ' in w]
     assert [w.split()[0] for w in sorted(refused)] == ['JointState', 'MarkerArray'], warnings
@@ -204,3 +210,90 @@ def test_signal_during_a_request_ends_the_node_and_its_workers(signum):
         print(f'{signal.Signals(signum).name}: node exited {took:.2f} s after the signal')
     finally:
         node.close()
+
+
+def worker_processes(pid: int) -> list[int]:
+    """The node's live worker processes (its other child is multiprocessing's tracker)."""
+    found = []
+    for child in children(pid):
+        try:
+            command = Path(f'/proc/{child}/cmdline').read_bytes()
+        except OSError:
+            continue
+        if b'multiprocessing.spawn' in command:
+            found.append(child)
+    return found
+
+
+def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
+    client = node_process.client
+    pid = node_process.process.pid
+    budget = 3.0
+    assert client.set_parameters(time_budget=budget)[0].successful
+    try:
+        wait_until(lambda: len(worker_processes(pid)) == 1, 20.0, 'the worker process')
+        [victim] = worker_processes(pid)
+        before = client.postures.count()
+        started = time.monotonic()
+        future = client.call_async('suggest')
+        # The maximization takes up to half the budget; the worker solves after it.
+        wait_until(lambda: client.postures.count() > before, 20.0, 'a first posture')
+        time.sleep(max(0.0, started + 0.6 * budget - time.monotonic()))
+        os.kill(victim, signal.SIGKILL)
+        wait_until(future.done, budget + 20.0, 'the answer after the worker was killed')
+        took = time.monotonic() - started
+        doc = json.loads(future.result().message)
+        assert future.result().success, doc
+        assert doc['worker_failures'] == 1 and doc['postures'] >= 1, doc
+        # Within its budget, with slack for problem building and DDS on a shared machine.
+        assert took < budget + 2.0, took
+        response, doc = client.suggest()
+        assert response.success and doc['worker_failures'] == 0 and doc['workers'] == 2, doc
+        workers = worker_processes(pid)
+        assert len(workers) == 1 and workers != [victim], 'the pool is full again'
+        print(f'request with a killed worker answered in {took:.2f} s (budget {budget} s)')
+    finally:
+        assert client.set_parameters(time_budget=1.5)[0].successful
+
+
+def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
+    count = 8
+    context = node_process.context
+    nodes = [rclpy.create_node(f'crowd_{i}', context=context) for i in range(count)]
+    try:
+        callers = [n.create_client(Trigger, '/proc/posture_suggester/suggest_postures')
+                   for n in nodes]
+        for n in nodes:
+            node_process.executor.add_node(n)
+        for caller in callers:
+            assert caller.wait_for_service(timeout_sec=15.0)
+        barrier = threading.Barrier(count)
+        answers: list[tuple[float, Trigger.Response | None]] = [(0.0, None)] * count
+
+        def call(i: int) -> None:
+            barrier.wait()
+            started = time.monotonic()
+            future = callers[i].call_async(Trigger.Request())
+            wait_until(future.done, 30.0, f'the answer to client {i}')
+            answers[i] = (time.monotonic() - started, future.result())
+
+        threads = [threading.Thread(target=call, args=(i,)) for i in range(count)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=60.0)
+        assert not any(t.is_alive() for t in threads), 'a caller never got an answer'
+        ran = [(t, r) for t, r in answers if r is not None and not r.message.startswith(
+            '{"error":"busy')]
+        busy = [(t, r) for t, r in answers if r is not None and r.message.startswith(
+            '{"error":"busy')]
+        assert len(ran) == 1 and len(busy) == count - 1, [r.message[:80] for _, r in answers]
+        assert ran[0][1].success
+        # "Immediate": every busy answer came back before the one request ended.
+        assert max(t for t, _ in busy) < ran[0][0], (busy, ran)
+        response, doc = node_process.client.suggest()
+        assert response.success, doc
+    finally:
+        for n in nodes:
+            node_process.executor.remove_node(n)
+            n.destroy_node()

@@ -1,0 +1,28 @@
+"""A reduced soak (``mpm_ros.soak``): many short requests against a node in its own process."""
+
+from mpm_ros.soak import soak
+
+REQUESTS = 40
+# Python's allocator and DDS settle within a few MB; a leak of a message or a problem per
+# request would exceed this over 40 requests.
+RSS_GROWTH_MB = 50.0
+
+
+def test_forty_short_requests_all_answered_without_growth():
+    report = soak(requests=REQUESTS, budget=0.1, workers=1, burst=0, vary=10,
+                  namespace='soak_test')
+    print('\n'.join(report.lines()))
+    assert report.answered == REQUESTS, report.errors
+    # Every failure is the budget's, never the node's: no feasible posture in 0.1 s is fine.
+    assert all(kind.startswith('no feasible posture') for kind in report.errors), report.errors
+    start, warm, end = report.start, report.warm, report.end
+    assert start is not None and warm is not None and end is not None
+    # The first request loads the working set (the problem, its solver, the executor's first
+    # threads): growth counts from there.
+    assert end.rss_mb - warm.rss_mb < RSS_GROWTH_MB
+    assert end.fds - warm.fds <= 2
+    assert end.threads - warm.threads <= 2
+    # The executor's thread pool grows lazily, to 4 threads at most.
+    assert end.threads - start.threads <= 4
+    assert end.children == start.children
+    assert report.exit_status == 0 and report.children_left == 0
