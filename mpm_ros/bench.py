@@ -717,6 +717,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help='override the preset: this many seeds at every budget')
     parser.add_argument('--speed-budget', type=float, help='seconds per speed run')
     parser.add_argument('--speed-repeats', type=int, help='repeats per speed cell (0: skip)')
+    parser.add_argument('--speed-only', action='store_true',
+                        help='skip the sweep: only the speed experiment, then the report')
     parser.add_argument('--report-only', action='store_true',
                         help='only rebuild summaries, tables and plots from the CSVs')
     progress = parser.add_mutually_exclusive_group()
@@ -780,7 +782,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(path)
         return 0
     engine = engine_version()
-    tasks = tasks_of(preset)
+    tasks = [] if args.speed_only else tasks_of(preset)
     try:
         todo = pending_tasks(tasks, out / 'runs.csv')
     except ValueError as exc:
