@@ -129,7 +129,7 @@ class SqpSettings:
             grows raises μ.
     """
 
-    max_iterations: int = 80
+    max_iterations: int = 60
     trust_radius: float = 0.2
     min_trust_radius: float = 1e-4
     max_trust_radius: float = 0.5
@@ -143,7 +143,7 @@ class SqpSettings:
     constraint_tolerance: float = 5e-4
     regularization: float = 1e-4
     violation_alarm: float = 1e-3
-    restarts: int = 1
+    restarts: int = 0
 
     def __post_init__(self) -> None:
         """Refuse values that would make the solver loop or diverge."""
