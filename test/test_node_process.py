@@ -260,6 +260,8 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
     count = 8
     context = node_process.context
     nodes = [rclpy.create_node(f'crowd_{i}', context=context) for i in range(count)]
+    # Long enough that every busy answer is back before the one request ends, even under load.
+    assert node_process.client.set_parameters(time_budget=3.0)[0].successful
     try:
         callers = [n.create_client(Trigger, '/proc/posture_suggester/suggest_postures')
                    for n in nodes]
@@ -297,3 +299,4 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
         for n in nodes:
             node_process.executor.remove_node(n)
             n.destroy_node()
+        assert node_process.client.set_parameters(time_budget=1.5)[0].successful
