@@ -52,6 +52,7 @@ setup(
             'mpm_node = mpm_ros.node:main',
             'mpm-demo = mpm_ros.demo_client:main',
             'mpm-bench = mpm_ros.bench:main',
+            'mpm-soak = mpm_ros.soak:main',
         ],
     },
 )
