@@ -8,14 +8,16 @@
 Starts are reproducible: start i draws from ``numpy.random.default_rng([seed, i])``, whichever
 process solves it, so with a solve-count limit the same seed gives the same set of local solves.
 ``workers`` processes share the work: the calling process solves too, and ``workers − 1`` worker
-processes (spawned once and reused by a :class:`WorkerPool`) claim start indices from a shared
-counter. The GIL would serialize threads, hence processes.
+processes (spawned once and reused by a :class:`WorkerPool`) each take every W-th start index
+(process k solves k, k + W, k + 2W, ...), so no lock is shared that a killed worker could leave
+held; each worker reports through its own queue for the same reason. The GIL would serialize
+threads, hence processes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
 import math
 import multiprocessing as mp
 import os
@@ -230,18 +232,18 @@ class _Task:
     t0: float
     max_solves: int | None
     sqp: SqpSettings
+    slot: int = 0
+    stride: int = 1
+
+    def indices(self) -> Iterator[int]:
+        """This process's start indices: slot, slot + stride, ... below ``max_solves``."""
+        index = self.slot
+        while self.max_solves is None or index < self.max_solves:
+            yield index
+            index += self.stride
 
 
-def _claim(counter: Any, limit: int | None) -> int | None:
-    with counter.get_lock():
-        index = int(counter.value)
-        if limit is not None and index >= limit:
-            return None
-        counter.value = index + 1
-    return index
-
-
-def _worker_main(tasks: Any, results: Any, stop: Any, counter: Any) -> None:
+def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
     """Worker process loop: build (and cache) the problem, claim starts, report solves.
 
     A worker ignores SIGINT (a terminal's Ctrl-C goes to the whole process group; the parent
@@ -281,9 +283,8 @@ def _worker_main(tasks: Any, results: Any, stop: Any, counter: Any) -> None:
                 cache[task.spec] = (problem, SqpSolver(problem, task.sqp))
             problem, solver = cache[task.spec]
             solver.settings = task.sqp
-            while not should_stop() and time.monotonic() < task.deadline:
-                index = _claim(counter, task.max_solves)
-                if index is None:
+            for index in task.indices():
+                if should_stop() or time.monotonic() >= task.deadline:
                     break
                 try:
                     solve = local_solve(problem, solver, task.strategy, task.center, task.sigma,
@@ -297,67 +298,89 @@ def _worker_main(tasks: Any, results: Any, stop: Any, counter: Any) -> None:
         results.put((task.request_id, 'done', os.getpid()))
 
 
+@dataclass
+class _Worker:
+    process: Any
+    tasks: Any
+    results: Any
+
+
 class WorkerPool:
     """Spawned worker processes, reused across runs; dead workers are replaced on demand."""
 
     def __init__(self) -> None:
-        """Create the shared queues; processes start lazily in :meth:`ensure`."""
+        """Create the stop event; processes start lazily in :meth:`ensure`."""
         self._ctx = mp.get_context('spawn')
-        self.results: Any = self._ctx.Queue()
         self.stop = self._ctx.Event()
-        self.counter = self._ctx.Value('q', 0)
-        self._workers: list[tuple[Any, Any]] = []
+        self._workers: list[_Worker] = []
         self._next_request = 0
-        self._lock = threading.Lock()
 
     def ensure(self, count: int) -> None:
-        """Have ``count`` live workers (restarting dead ones)."""
+        """Have ``count`` live workers (replacing dead ones, whose queues are discarded)."""
         alive = []
-        for process, tasks in self._workers:
-            if process.is_alive():
-                alive.append((process, tasks))
+        for worker in self._workers:
+            if worker.process.is_alive():
+                alive.append(worker)
             else:
-                process.join(timeout=0)
-                tasks.close()
+                worker.process.join(timeout=0)
+                for channel in (worker.tasks, worker.results):
+                    channel.cancel_join_thread()
+                    channel.close()
         self._workers = alive
         while len(self._workers) < count:
-            tasks = self._ctx.Queue()
-            process = self._ctx.Process(
-                target=_worker_main, args=(tasks, self.results, self.stop, self.counter),
-                daemon=True, name='mpm-worker')
+            tasks, results = self._ctx.Queue(), self._ctx.Queue()
+            process = self._ctx.Process(target=_worker_main, args=(tasks, results, self.stop),
+                                        daemon=True, name='mpm-worker')
             process.start()
-            self._workers.append((process, tasks))
+            self._workers.append(_Worker(process, tasks, results))
 
     @property
     def processes(self) -> list[Any]:
         """The worker processes (for tests and fault injection)."""
-        return [p for p, _ in self._workers]
+        return [w.process for w in self._workers]
 
     def new_request(self) -> int:
-        """A fresh request id; resets the shared start counter."""
+        """A fresh request id (results of earlier requests are then ignored)."""
         self._next_request += 1
         self.stop.clear()
-        with self.counter.get_lock():
-            self.counter.value = 0
         return self._next_request
 
     def submit(self, task: _Task, count: int) -> list[Any]:
-        """Send the task to ``count`` workers; returns those processes."""
+        """Send the task to ``count`` workers as slots 1..count; returns those processes."""
         used = self._workers[:count]
-        for _, tasks in used:
-            tasks.put(task)
-        return [p for p, _ in used]
+        for slot, worker in enumerate(used, start=1):
+            worker.tasks.put(replace(task, slot=slot))
+        return [w.process for w in used]
+
+    def poll(self, timeout: float) -> list[tuple[Any, ...]]:
+        """Messages from every worker, waiting up to ``timeout`` s for the first one."""
+        end = time.monotonic() + timeout
+        while True:
+            messages = []
+            for worker in self._workers:
+                try:
+                    while True:
+                        messages.append(worker.results.get_nowait())
+                except queue.Empty:
+                    pass
+                except (EOFError, OSError, ValueError, pickle.UnpicklingError):
+                    # A worker killed mid-write leaves a torn message: its queue is dead.
+                    pass
+            if messages or time.monotonic() >= end:
+                return messages
+            time.sleep(min(0.005, max(0.0, end - time.monotonic())))
 
     def close(self, timeout: float = 1.0) -> None:
         """Stop every worker: ask, then terminate, then kill; no orphans left."""
         self.stop.set()
-        for _, tasks in self._workers:
+        for worker in self._workers:
             try:
-                tasks.put_nowait(None)
+                worker.tasks.put_nowait(None)
             except (ValueError, OSError, queue.Full):
                 pass
         end = time.monotonic() + timeout
-        for process, _ in self._workers:
+        for worker in self._workers:
+            process = worker.process
             process.join(timeout=max(0.0, end - time.monotonic()))
             if process.is_alive():
                 process.terminate()
@@ -365,8 +388,10 @@ class WorkerPool:
             if process.is_alive():
                 process.kill()
                 process.join(timeout=0.5)
-        for _, tasks in self._workers:
-            tasks.close()
+        for worker in self._workers:
+            for channel in (worker.tasks, worker.results):
+                channel.cancel_join_thread()
+                channel.close()
         self._workers = []
 
 
@@ -495,28 +520,22 @@ class Search:
             if on_solve is not None:
                 on_solve(solve, minima.sorted(), is_new)
 
+        # The caller is slot 0 of ``workers`` interleaved start sequences.
+        own_starts = _Task(request_id=0, spec=spec, strategy=config.strategy, center=center,
+                           sigma=sigma, seed=seed, deadline=deadline, t0=t0,
+                           max_solves=config.max_solves, sqp=config.sqp, slot=0, stride=workers)
+        own_indices = own_starts.indices()
         worker_processes: list[Any] = []
         if pool is not None:
-            task = _Task(request_id=request_id, spec=spec, strategy=config.strategy,
-                         center=center, sigma=sigma, seed=seed, deadline=deadline, t0=t0,
-                         max_solves=config.max_solves, sqp=config.sqp)
-            worker_processes = pool.submit(task, workers - 1)
+            worker_processes = pool.submit(replace(own_starts, request_id=request_id),
+                                           workers - 1)
         pending = set(worker_processes)
         worker_failures = 0
 
         def drain(block_s: float) -> None:
             nonlocal worker_failures
             assert pool is not None
-            end = time.monotonic() + block_s
-            while True:
-                try:
-                    if block_s:
-                        message = pool.results.get(timeout=max(0.0, end - time.monotonic()))
-                    else:
-                        message = pool.results.get_nowait()
-                except queue.Empty:
-                    break
-                rid, kind, payload = message
+            for rid, kind, payload in pool.poll(block_s):
                 if rid != request_id:
                     continue
                 if kind == 'solve':
@@ -525,10 +544,6 @@ class Search:
                     counts['dropped'] += 1
                 elif kind == 'done':
                     pending.difference_update([p for p in pending if p.pid == payload])
-                if not block_s:
-                    continue
-                if time.monotonic() >= end:
-                    break
             for process in list(pending):
                 if not process.is_alive():
                     pending.discard(process)
@@ -544,12 +559,7 @@ class Search:
             if config.max_postures is not None and len(minima) >= config.max_postures:
                 stop_reason = 'max_postures'
                 break
-            counter = pool.counter if pool is not None else None
-            if counter is not None:
-                index = _claim(counter, config.max_solves)
-            else:
-                index = counts['solves'] if config.max_solves is None or \
-                    counts['solves'] < config.max_solves else None
+            index = next(own_indices, None)
             if index is None:
                 stop_reason = 'max_solves'
                 # Wait for the workers' last solves.
@@ -563,8 +573,7 @@ class Search:
             except Exception as exc:  # noqa: BLE001 - a failing start is dropped and counted
                 counts['dropped'] += 1
                 warnings.append(f'start {index} dropped: {type(exc).__name__}: {exc}')
-                if pool is None:
-                    counts['solves'] += 1
+                counts['solves'] += 1
                 continue
             record(solve)
             if pool is not None:

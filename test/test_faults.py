@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
@@ -14,7 +15,9 @@ import pytest
 
 from mpm_ros import sqp
 from mpm_ros.generic import FunctionSpec
-from mpm_ros.strategies import RunConfig, run_search
+from mpm_ros.problem import PostureSpec
+from mpm_ros.robot import default_config_path
+from mpm_ros.strategies import RunConfig, Search, run_search
 
 
 def sometimes_nan(x):
@@ -73,8 +76,6 @@ def test_an_exception_in_one_start_is_counted_not_raised():
 
 PARENT = textwrap.dedent("""
     import sys
-    from mpm_ros.problem import PostureSpec
-    from mpm_ros.robot import default_config_path
     from mpm_ros.strategies import RunConfig, Search
     search = Search()
     search.warm(2)
@@ -131,3 +132,28 @@ def test_ctrl_c_ends_the_cli_with_its_workers():
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_a_killed_worker_neither_hangs_the_run_nor_starves_the_next():
+
+    spec = PostureSpec(str(default_config_path()))
+    search = Search()
+    try:
+        search.warm(3)
+        victim = search.pool.processes[0]
+        threading.Timer(1.0, lambda: os.kill(victim.pid, signal.SIGKILL)).start()
+        start = time.monotonic()
+        result = search.run(spec, RunConfig(strategy='nominal', budget_s=2.5, workers=3, seed=0))
+        assert time.monotonic() - start < 2.5 + 1.5
+        assert result.stats.worker_failures == 1
+        assert result.stats.local_solves > 0
+        # The survivor's results still arrive (no queue shared with the dead worker) ...
+        survivor = search.pool.processes[1].pid
+        again = search.run(spec, RunConfig(strategy='nominal', budget_s=30.0, workers=3,
+                                           seed=1, max_solves=9))
+        # ... and the next run has a full pool again, every slot solving its share.
+        assert len([p for p in search.pool.processes if p.is_alive()]) == 2
+        assert survivor in [p.pid for p in search.pool.processes]
+        assert again.stats.local_solves == 9 and again.stats.worker_failures == 0
+    finally:
+        search.close()
