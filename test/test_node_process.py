@@ -20,24 +20,9 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
+from mpm_ros.soak import children_of
+
 STARTUP_TIMEOUT_S = 30.0
-
-
-def children(pid: int) -> list[int]:
-    """Live (non-zombie) child processes of ``pid``, from /proc."""
-    found = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / 'stat').read_text()
-        except OSError:
-            continue
-        # Fields after the parenthesized command: state, ppid, ...
-        state, ppid = stat.rsplit(')', 1)[1].split()[:2]
-        if int(ppid) == pid and state != 'Z':
-            found.append(int(entry.name))
-    return found
 
 
 def alive(pid: int) -> bool:
@@ -84,7 +69,7 @@ class NodeProcess:
             self.output.append(line)
 
     def close(self) -> None:
-        spawned = children(self.process.pid) if self.process.poll() is None else []
+        spawned = children_of(self.process.pid) if self.process.poll() is None else []
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGINT)
             try:
@@ -190,9 +175,9 @@ def test_signal_during_a_request_ends_the_node_and_its_workers(signum):
     node = NodeProcess(f'signal{signum}', workers=2, time_budget=60.0)
     try:
         pid = node.process.pid
-        wait_until(lambda: len(children(pid)) >= 2, 10.0,
+        wait_until(lambda: len(children_of(pid)) >= 2, 10.0,
                    'a worker process and the resource tracker')
-        workers = children(pid)
+        workers = children_of(pid)
         before = node.client.postures.count()
         node.client.call_async('suggest')
         wait_until(lambda: node.client.postures.count() > before, 30.0,
@@ -215,7 +200,7 @@ def test_signal_during_a_request_ends_the_node_and_its_workers(signum):
 def worker_processes(pid: int) -> list[int]:
     """The node's live worker processes (its other child is multiprocessing's tracker)."""
     found = []
-    for child in children(pid):
+    for child in children_of(pid):
         try:
             command = Path(f'/proc/{child}/cmdline').read_bytes()
         except OSError:
