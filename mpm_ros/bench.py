@@ -460,20 +460,25 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     'median_nominal_distance', 'distinct_per_s')
 
 
+def _grouped(rows: Sequence[dict[str, str]], third: str, kind: Callable[[str], Any]
+             ) -> list[tuple[tuple[str, str, Any], list[dict[str, str]]]]:
+    """Rows grouped by (scenario, strategy, kind(row[third])), in scenario/strategy order."""
+    groups: dict[tuple[str, str, Any], list[dict[str, str]]] = {}
+    for row in rows:
+        groups.setdefault((row['scenario'], row['strategy'], kind(row[third])), []).append(row)
+    order = {s: i for i, s in enumerate(STRATEGIES)}
+    return sorted(groups.items(),
+                  key=lambda kv: (kv[0][0], order.get(kv[0][1], 99), kv[0][2]))
+
+
 def summarize(rows: Sequence[dict[str, str]]) -> list[dict[str, Any]]:
     """One line per (scenario, strategy, budget): means, medians and the success rate.
 
     ``mean_best_cost`` is the paper's Fig. 6 figure: the average over the successful runs of the
     lowest cost found (a run without a feasible posture has no cost).
     """
-    groups: dict[tuple[str, str, float], list[dict[str, str]]] = {}
-    for row in rows:
-        groups.setdefault((row['scenario'], row['strategy'], float(row['budget_s'])),
-                          []).append(row)
-    order = {s: i for i, s in enumerate(STRATEGIES)}
     out = []
-    for (scenario, strategy, budget), group in sorted(
-            groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99), kv[0][2])):
+    for (scenario, strategy, budget), group in _grouped(rows, 'budget_s', float):
         ok = [r for r in group if not r['error']]
 
         def col(name: str, rows_: Sequence[dict[str, str]] = ok) -> list[float]:
@@ -506,14 +511,10 @@ SPEED_SUMMARY_FIELDS: tuple[str, ...] = (
 
 def summarize_speed(rows: Sequence[dict[str, str]]) -> list[dict[str, Any]]:
     """Medians per (scenario, strategy, workers), and the rate ratio to one worker."""
-    groups: dict[tuple[str, str, int], list[dict[str, str]]] = {}
-    for row in rows:
-        groups.setdefault((row['scenario'], row['strategy'], int(row['workers'])),
-                          []).append(row)
-    order = {s: i for i, s in enumerate(STRATEGIES)}
+    grouped = _grouped(rows, 'workers', int)
+    groups = dict(grouped)
     out = []
-    for (scenario, strategy, workers), group in sorted(
-            groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99), kv[0][2])):
+    for (scenario, strategy, workers), group in grouped:
         line: dict[str, Any] = {
             'scenario': scenario, 'strategy': strategy, 'workers': workers,
             'repeats': len(group)}
