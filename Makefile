@@ -20,7 +20,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check mpm_ros test urdf setup.py
 
 typecheck: $(STAMP)
-	$(BIN)/mypy mpm_ros --exclude 'mpm_ros/(node|conversions|demo_client|bench_service)\.py'
+	$(BIN)/mypy mpm_ros --exclude 'mpm_ros/ros/'
 
 pytest: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -47,12 +47,12 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'mpm-suggest = mpm_ros.cli:main',
-            'mpm-speed = mpm_ros.speed:main',
-            'mpm_node = mpm_ros.node:main',
-            'mpm-demo = mpm_ros.demo_client:main',
-            'mpm-bench = mpm_ros.bench:main',
-            'mpm-soak = mpm_ros.soak:main',
+            'mpm-suggest = mpm_ros.tools.cli:main',
+            'mpm-speed = mpm_ros.tools.speed:main',
+            'mpm_node = mpm_ros.ros.node:main',
+            'mpm-demo = mpm_ros.ros.demo_client:main',
+            'mpm-bench = mpm_ros.tools.bench:main',
+            'mpm-soak = mpm_ros.tools.soak:main',
         ],
     },
 )

@@ -26,7 +26,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.robot import default_config_path, load_robot_config
+from mpm_ros.core.robot import default_config_path, load_robot_config
 
 DISCOVERY_TIMEOUT_S = 15.0
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -15,7 +15,7 @@ from matplotlib import image
 import numpy as np
 import pytest
 
-from mpm_ros import bench, plots
+from mpm_ros.tools import bench, plots
 
 TINY = ['--scenarios', 'S1', '--strategies', 'mpm,nominal', '--budgets', '0.25', '--seeds', '2',
         '--speed-repeats', '0', '--no-progress']

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from mpm_ros.cli import run
-from mpm_ros.robot import default_config_path, urdf_dir
+from mpm_ros.core.robot import default_config_path, urdf_dir
+from mpm_ros.tools.cli import run
 
 P_KEYS = {'cost', 'joint_names', 'positions', 'base_position', 'base_orientation_xyzw',
           'torques', 'min_distance', 'com_margin', 'foot_errors'}
@@ -93,7 +93,7 @@ def test_nan_budget_is_refused_by_the_parser(capsys):
 
 def test_console_script_runs_as_a_process_without_traceback():
     proc = subprocess.run(
-        [sys.executable, '-m', 'mpm_ros.cli', '--config', str(default_config_path()),
+        [sys.executable, '-m', 'mpm_ros.tools.cli', '--config', str(default_config_path()),
          '--urdf', '/nonexistent.urdf'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith('mpm-suggest: error: URDF not found')

@@ -14,7 +14,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.conversions import (
+from mpm_ros.core.errors import InvalidInputError, RobotModelError
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import Posture, PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.ros.conversions import (
     MAX_MARKERS,
     apply_marker_array,
     check_robot_description,
@@ -29,10 +33,6 @@ from mpm_ros.conversions import (
     postures_to_trajectory,
     to_json,
 )
-from mpm_ros.errors import InvalidInputError, RobotModelError
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import Posture, PostureSpec
-from mpm_ros.robot import default_config_path
 
 NAMES = ('a', 'b', 'c')
 LOWER = np.array([-1.0, -2.0, 0.0])

@@ -13,11 +13,11 @@ import time
 import numpy as np
 import pytest
 
-from mpm_ros import sqp
-from mpm_ros.generic import FunctionSpec
-from mpm_ros.problem import PostureSpec
-from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import RunConfig, Search, run_search
+from mpm_ros.core import sqp
+from mpm_ros.core.generic import FunctionSpec
+from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.strategies import RunConfig, Search, run_search
 
 
 def sometimes_nan(x):
@@ -76,7 +76,7 @@ def test_an_exception_in_one_start_is_counted_not_raised():
 
 PARENT = textwrap.dedent("""
     import sys
-    from mpm_ros.strategies import RunConfig, Search
+    from mpm_ros.core.strategies import RunConfig, Search
     search = Search()
     search.warm(2)
     print(' '.join(str(p.pid) for p in search.pool.processes), flush=True)
@@ -117,7 +117,7 @@ def test_workers_exit_when_their_parent_is_killed():
 
 def test_ctrl_c_ends_the_cli_with_its_workers():
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'mpm_ros.cli', '--budget', '60', '--workers', '2', '--quiet'],
+        [sys.executable, '-m', 'mpm_ros.tools.cli', '--budget', '60', '--workers', '2', '--quiet'],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ),
         start_new_session=True)
     try:

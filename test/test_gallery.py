@@ -9,9 +9,13 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from mpm_ros import gallery
-from mpm_ros.cli import run
-from mpm_ros.gallery import (
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.strategies import RunConfig, Search
+from mpm_ros.tools.cli import run
+from mpm_ros.viz import gallery
+from mpm_ros.viz.gallery import (
     DPI,
     PANEL_HEIGHT_PX,
     PANEL_WIDTH_PX,
@@ -22,10 +26,6 @@ from mpm_ros.gallery import (
     render_result,
     shape_faces,
 )
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import PostureSpec
-from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import RunConfig, Search
 
 SHELF = Obstacle('shelf', 'box', (0.3, 0.8, 0.1), (0.45, 0.0, 0.8))
 SPEC = PostureSpec(str(default_config_path()), obstacles=(SHELF,))

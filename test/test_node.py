@@ -25,8 +25,8 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.node import PostureSuggester
-from mpm_ros.robot import default_config_path
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.ros.node import PostureSuggester
 
 BUDGET_S = 1.0
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,

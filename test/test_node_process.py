@@ -1,4 +1,4 @@
-"""The node in its own process (``python -m mpm_ros.node``), talking to the test over DDS."""
+"""The node in its own process (``python -m mpm_ros.ros.node``), talking to the test over DDS."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.soak import children_of
+from mpm_ros.tools.soak import children_of
 
 STARTUP_TIMEOUT_S = 30.0
 
@@ -34,11 +34,11 @@ def alive(pid: int) -> bool:
 
 
 class NodeProcess:
-    """``python -m mpm_ros.node`` with parameters, and a client in this process."""
+    """``python -m mpm_ros.ros.node`` with parameters, and a client in this process."""
 
     def __init__(self, namespace: str = '', **parameters: object) -> None:
         # Nodes of one test session share a domain: a namespace keeps a test's node its own.
-        args = [sys.executable, '-m', 'mpm_ros.node', '--ros-args']
+        args = [sys.executable, '-m', 'mpm_ros.ros.node', '--ros-args']
         if namespace:
             args += ['-r', f'__ns:=/{namespace}']
         for name, value in parameters.items():

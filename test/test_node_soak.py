@@ -1,6 +1,6 @@
-"""A reduced soak (``mpm_ros.soak``): many short requests against a node in its own process."""
+"""A reduced soak (``mpm_ros.tools.soak``): many short requests against a node in its process."""
 
-from mpm_ros.soak import soak
+from mpm_ros.tools.soak import soak
 
 REQUESTS = 40
 # Python's allocator and DDS settle within a few MB; a leak of a message or a problem per

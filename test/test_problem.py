@@ -6,10 +6,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from mpm_ros.errors import InfeasibleNominalError, InvalidInputError
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import PostureSpec, ProblemSettings
-from mpm_ros.robot import default_config_path
+from mpm_ros.core.errors import InfeasibleNominalError, InvalidInputError
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import PostureSpec, ProblemSettings
+from mpm_ros.core.robot import default_config_path
 
 CONFIG = str(default_config_path())
 

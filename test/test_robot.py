@@ -7,10 +7,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from mpm_ros.errors import RobotModelError
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import PostureProblem
-from mpm_ros.robot import RobotModel, default_config_path, load_robot_config
+from mpm_ros.core.errors import RobotModelError
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import PostureProblem
+from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
 
 CUBE_OBJ = textwrap.dedent("""\
     v -0.1 -0.1 -0.1

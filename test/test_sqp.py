@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from mpm_ros.errors import ConfigError
-from mpm_ros.generic import FunctionSpec
-from mpm_ros.sqp import Evaluation, Linearization, SqpSettings, SqpSolver, build_qp
+from mpm_ros.core.errors import ConfigError
+from mpm_ros.core.generic import FunctionSpec
+from mpm_ros.core.sqp import Evaluation, Linearization, SqpSettings, SqpSolver, build_qp
 
 
 class Circle:

@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from mpm_ros.errors import ConfigError
-from mpm_ros.generic import FunctionSpec
-from mpm_ros.minima import MinimaSet, Minimum
-from mpm_ros.problem import PostureSpec
-from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import RunConfig, Search, run_search
+from mpm_ros.core.errors import ConfigError
+from mpm_ros.core.generic import FunctionSpec
+from mpm_ros.core.minima import MinimaSet, Minimum
+from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.strategies import RunConfig, Search, run_search
 
 SPEC = PostureSpec(str(default_config_path()))
 

@@ -16,12 +16,12 @@ import sys
 import time
 from typing import TextIO
 
-from mpm_ros.errors import MpmError
-from mpm_ros.minima import Minimum
-from mpm_ros.obstacles import parse_obstacle
-from mpm_ros.problem import COST_MODES, PostureProblem, PostureSpec, ProblemSettings
-from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import STRATEGIES, LocalSolve, RunConfig, RunResult, Search
+from mpm_ros.core.errors import MpmError
+from mpm_ros.core.minima import Minimum
+from mpm_ros.core.obstacles import parse_obstacle
+from mpm_ros.core.problem import COST_MODES, PostureProblem, PostureSpec, ProblemSettings
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.strategies import STRATEGIES, LocalSolve, RunConfig, RunResult, Search
 
 DEFAULT_BUDGET_S = 3.0
 
@@ -191,7 +191,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(result_json(args, problem, result), indent=1))
         if args.png:
-            from mpm_ros.gallery import render_result
+            from mpm_ros.viz.gallery import render_result
             render_result(problem, result, args.png)
     except MpmError as exc:
         print(f'mpm-suggest: error: {exc}', file=sys.stderr)

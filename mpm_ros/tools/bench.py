@@ -36,10 +36,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import PostureSpec
-from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import STRATEGIES, RunConfig, RunResult, Search
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.strategies import STRATEGIES, RunConfig, RunResult, Search
 
 SCENARIOS: tuple[str, ...] = ('S1', 'S2')
 # In front of the hanging left arm (x = 0, y = 0.40, z 0.6..1.6) at elbow height, 5 cm clear
@@ -56,7 +56,7 @@ SPEED_FIELDS: tuple[str, ...] = (
     'scenario', 'strategy', 'workers', 'repeat', 'budget_s', 'local_solves', 'feasible',
     'distinct', 'isolated', 'elapsed_s', 'solves_per_s', 'feasible_per_s', 'distinct_per_s',
     'time_to_first_s', 'maximization_s', 'best_cost', 'engine')
-ENGINE_MODULES = ('sqp', 'problem', 'robot', 'strategies', 'minima', 'obstacles', 'generic')
+ENGINE_PATHS = ('mpm_ros/core', 'urdf')  # what the measured figures depend on
 TASK_OVERHEAD_S = 0.1  # per-task cost beyond the budget (scheduling, flat directions), measured
 _SEARCH: dict[str, Search] = {}  # one per process, so a Dask worker loads the robot once
 
@@ -149,13 +149,13 @@ def engine_version() -> str:
     label = os.environ.get('MPM_BENCH_ENGINE')
     if label:
         return label
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(['git', 'rev-parse', '--short=10', 'HEAD'], cwd=root,
                                 capture_output=True, text=True, check=True,
                                 timeout=10).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no', '--']
-                               + [f'mpm_ros/{name}.py' for name in ENGINE_MODULES] + ['urdf'],
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no', '--',
+                                *ENGINE_PATHS],
                                cwd=root, capture_output=True, text=True, check=True,
                                timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
@@ -644,7 +644,7 @@ def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str,
 
 def report(out: Path, fixed_budget: float | None) -> list[Path]:
     """Summaries, tables and plots from the CSVs in ``out``; returns the files written."""
-    from mpm_ros import plots
+    from mpm_ros.tools import plots
 
     rows = read_rows(out / 'runs.csv')
     speed_rows = read_rows(out / 'speed.csv', SPEED_FIELDS)

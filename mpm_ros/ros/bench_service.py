@@ -7,7 +7,7 @@ from another process over DDS and reports, per call:
 * outside the search = wall time - the search's own ``elapsed_s`` (request set-up, posture
   reports, publications, JSON, DDS round trip).
 
-Usage: ``python -m mpm_ros.bench_service [--calls 20] [--budget 0.5] [--workers 1]``
+Usage: ``python -m mpm_ros.ros.bench_service [--calls 20] [--budget 0.5] [--workers 1]``
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import sys
 import threading
 import time
 
-from mpm_ros.demo_client import DISCOVERY_TIMEOUT_S, NODE, node_process, private_domain
+from mpm_ros.ros.demo_client import DISCOVERY_TIMEOUT_S, NODE, node_process, private_domain
 
 
 def build_parser() -> argparse.ArgumentParser:

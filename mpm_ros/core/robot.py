@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from mpm_ros.errors import RobotModelError, choices_message
+from mpm_ros.core.errors import RobotModelError, choices_message
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -77,7 +77,7 @@ class RobotConfig:
 
 def urdf_dir() -> Path:
     """Directory holding the shipped robot models (source tree or installed share)."""
-    source = Path(__file__).resolve().parent.parent / 'urdf'
+    source = Path(__file__).resolve().parents[2] / 'urdf'
     if (source / DEFAULT_CONFIG_NAME).is_file():
         return source
     return Path(sys.prefix) / 'share' / 'mpm_ros' / 'urdf'

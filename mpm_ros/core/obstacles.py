@@ -10,7 +10,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from mpm_ros.errors import InvalidInputError, choices_message
+from mpm_ros.core.errors import InvalidInputError, choices_message
 
 Shape = Literal['box', 'sphere', 'cylinder']
 SHAPE_SIZES: dict[str, tuple[str, ...]] = {

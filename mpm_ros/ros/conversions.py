@@ -36,11 +36,11 @@ from std_msgs.msg import ColorRGBA, Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.errors import InvalidInputError, MpmError, RobotModelError
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import Posture
-from mpm_ros.robot import MAX_URDF_BYTES, RobotModel
-from mpm_ros.strategies import RunResult
+from mpm_ros.core.errors import InvalidInputError, MpmError, RobotModelError
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import Posture
+from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
+from mpm_ros.core.strategies import RunResult
 
 FloatArray = npt.NDArray[np.float64]
 MsgT = TypeVar('MsgT')

@@ -69,9 +69,9 @@ def private_domain() -> Iterator[None]:
 
 @contextlib.contextmanager
 def node_process(budget: float, workers: int) -> Iterator[subprocess.Popen[bytes]]:
-    """``python -m mpm_ros.node`` with the demo's parameters; stopped with SIGINT on exit."""
+    """``python -m mpm_ros.ros.node`` with the demo's parameters; stopped with SIGINT on exit."""
     process = subprocess.Popen(
-        [sys.executable, '-m', 'mpm_ros.node', '--ros-args', '-p', f'time_budget:={budget}',
+        [sys.executable, '-m', 'mpm_ros.ros.node', '--ros-args', '-p', f'time_budget:={budget}',
          '-p', f'workers:={workers}', '-p', 'seed:=1'], env=dict(os.environ))
     try:
         yield process
@@ -119,16 +119,16 @@ def format_suggestions(doc: dict[str, Any], trajectory: Any, nominal: dict[str, 
 
 def save_gallery(path: str, doc: dict[str, Any], trajectory: Any,
                  messages: dict[str, Any]) -> None:
-    """Draw the received postures with :mod:`mpm_ros.gallery`, as they were sent.
+    """Draw the received postures with :mod:`mpm_ros.viz.gallery`, as they were sent.
 
     The scene is the demo's (default robot, its nominal, the shelf). Suggestions stand on their
     ``~/posture_base_poses``; the nominal and the local maximum (``JointState``: joints only)
     are placed on the nominal's feet. Costs are Σ effort² (the static torques).
     """
-    from mpm_ros.gallery import configuration, cost_label, render_postures
-    from mpm_ros.obstacles import Obstacle
-    from mpm_ros.problem import PostureSpec
-    from mpm_ros.robot import default_config_path
+    from mpm_ros.core.obstacles import Obstacle
+    from mpm_ros.core.problem import PostureSpec
+    from mpm_ros.core.robot import default_config_path
+    from mpm_ros.viz.gallery import configuration, cost_label, render_postures
 
     problem = PostureSpec(str(default_config_path()), nominal_joints=tuple(DEMO_NOMINAL.items()),
                           obstacles=(Obstacle('demo/0', 'box', OBSTACLE_SCALE,
@@ -170,7 +170,7 @@ def run_client(top: int, png: str | None = None) -> int:
     from trajectory_msgs.msg import JointTrajectory
     from visualization_msgs.msg import Marker, MarkerArray
 
-    from mpm_ros.robot import default_config_path, load_robot_config
+    from mpm_ros.core.robot import default_config_path, load_robot_config
 
     rclpy.init()
     node = rclpy.create_node('mpm_demo')

@@ -36,11 +36,16 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from mpm_ros.errors import ConfigError, InfeasibleNominalError, InvalidInputError, choices_message
-from mpm_ros.minima import reduced_flat_directions
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.robot import RobotModel, load_robot_config
-from mpm_ros.sqp import Evaluation, Linearization
+from mpm_ros.core.errors import (
+    ConfigError,
+    InfeasibleNominalError,
+    InvalidInputError,
+    choices_message,
+)
+from mpm_ros.core.minima import reduced_flat_directions
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.robot import RobotModel, load_robot_config
+from mpm_ros.core.sqp import Evaluation, Linearization
 
 FloatArray = npt.NDArray[np.float64]
 CostMode = Literal['contact', 'gravity']
@@ -184,7 +189,8 @@ class _Kinematics:
 class PostureProblem:
     """Constraints, cost and checks of one posture problem (a robot, a nominal, obstacles).
 
-    Implements the :class:`mpm_ros.sqp.SqpProblem` protocol and what the search strategies need.
+    Implements the :class:`mpm_ros.core.sqp.SqpProblem` protocol and what the search strategies
+    need.
     """
 
     def __init__(

@@ -8,8 +8,8 @@ Subscriptions: ``nominal_joint_states`` (sensor_msgs/JointState), ``obstacles``
 ``~/nominal`` and ``~/local_maximum`` (sensor_msgs/JointState), ``~/posture_markers``
 (visualization_msgs/MarkerArray: ghost robots of the postures, for RViz or Foxglove).
 
-The node is thin: message validation lives in :mod:`mpm_ros.conversions`, the search in
-:mod:`mpm_ros.strategies`. Subscriptions are raw so that oversized messages are refused before
+The node is thin: message validation lives in :mod:`mpm_ros.ros.conversions`, the search in
+:mod:`mpm_ros.core.strategies`. Subscriptions are raw so that oversized messages are refused before
 rclpy turns them into Python objects.
 """
 
@@ -50,7 +50,20 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from mpm_ros.conversions import (
+from mpm_ros.core.errors import InvalidInputError, MpmError
+from mpm_ros.core.minima import Minimum
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import COST_MODES, Posture, PostureProblem, PostureSpec, ProblemSettings
+from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
+from mpm_ros.core.strategies import (
+    MAX_BUDGET_S,
+    STRATEGIES,
+    LocalSolve,
+    RunConfig,
+    RunResult,
+    Search,
+)
+from mpm_ros.ros.conversions import (
     MAX_JOINT_STATE_BYTES,
     MAX_MARKER_ARRAY_BYTES,
     MAX_MARKER_POSTURES,
@@ -68,19 +81,6 @@ from mpm_ros.conversions import (
     postures_to_trajectory,
     run_summary,
     to_json,
-)
-from mpm_ros.errors import InvalidInputError, MpmError
-from mpm_ros.minima import Minimum
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import COST_MODES, Posture, PostureProblem, PostureSpec, ProblemSettings
-from mpm_ros.robot import RobotModel, default_config_path, load_robot_config
-from mpm_ros.strategies import (
-    MAX_BUDGET_S,
-    STRATEGIES,
-    LocalSolve,
-    RunConfig,
-    RunResult,
-    Search,
 )
 
 NODE_NAME = 'posture_suggester'
@@ -654,7 +654,7 @@ def _take_sigint() -> threading.Event:
         os.environ.setdefault('MALLOC_ARENA_MAX', str(MALLOC_ARENAS))
         sys.stdout.flush()
         sys.stderr.flush()
-        os.execv(sys.executable, [sys.executable, '-m', 'mpm_ros.node', *sys.argv[1:]])
+        os.execv(sys.executable, [sys.executable, '-m', 'mpm_ros.ros.node', *sys.argv[1:]])
     # Starting multiprocessing's resource tracker UNBLOCKS SIGINT in the calling thread
     # (CPython 3.11 resource_tracker.ensure_running): start it now, then block again, so the
     # worker pool created later does not reopen the hole.

@@ -37,9 +37,9 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from mpm_ros.obstacles import Obstacle
-from mpm_ros.problem import PostureProblem
-from mpm_ros.strategies import RunResult
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import PostureProblem
+from mpm_ros.core.strategies import RunResult
 
 FloatArray = npt.NDArray[np.float64]
 # Drawing items in order: polygons (screen), face colours, edge colours, edge widths.

@@ -16,9 +16,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from mpm_ros.errors import InvalidInputError
-from mpm_ros.minima import reduced_flat_directions
-from mpm_ros.sqp import Evaluation, Linearization
+from mpm_ros.core.errors import InvalidInputError
+from mpm_ros.core.minima import reduced_flat_directions
+from mpm_ros.core.sqp import Evaluation, Linearization
 
 FloatArray = npt.NDArray[np.float64]
 CostFunction = Callable[[FloatArray], float]
@@ -50,7 +50,7 @@ class FunctionSpec:
 
 
 class FunctionProblem:
-    """Implements :class:`mpm_ros.sqp.SqpProblem` and the search hooks for a FunctionSpec."""
+    """Implements :class:`mpm_ros.core.sqp.SqpProblem` and the search hooks for a FunctionSpec."""
 
     def __init__(self, spec: FunctionSpec) -> None:
         """Validate the box and the nominal point.

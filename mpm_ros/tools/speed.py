@@ -12,9 +12,9 @@ import argparse
 from collections.abc import Sequence
 import statistics
 
-from mpm_ros.problem import PostureSpec
-from mpm_ros.robot import default_config_path
-from mpm_ros.strategies import STRATEGIES, RunConfig, Search
+from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.strategies import STRATEGIES, RunConfig, Search
 
 
 def main(argv: Sequence[str] | None = None) -> None:

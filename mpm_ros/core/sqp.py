@@ -39,7 +39,7 @@ import numpy.typing as npt
 import osqp
 from scipy import sparse
 
-from mpm_ros.errors import ConfigError
+from mpm_ros.core.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 PROBE_HESSIAN_SCALE = 1e-3

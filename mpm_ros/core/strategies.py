@@ -31,9 +31,9 @@ from typing import Any, Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from mpm_ros.errors import ConfigError, choices_message
-from mpm_ros.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
-from mpm_ros.sqp import SqpProblem, SqpResult, SqpSettings, SqpSolver
+from mpm_ros.core.errors import ConfigError, choices_message
+from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
+from mpm_ros.core.sqp import SqpProblem, SqpResult, SqpSettings, SqpSolver
 
 FloatArray = npt.NDArray[np.float64]
 Strategy = Literal['mpm', 'nominal', 'uniform']
@@ -92,7 +92,7 @@ class RunConfig:
         seed: seed of the start sequence; None draws one (reported in the result).
         workers: processes solving (the caller counts as one); None uses every core.
         max_solves: stop after this many local solves (None: no cap).
-        distinct_threshold: distinctness threshold of :mod:`mpm_ros.minima`, radians.
+        distinct_threshold: distinctness threshold of :mod:`mpm_ros.core.minima`, radians.
         maximization_share: the maximization gets at most this share of the budget.
         sqp: SQP tuning.
 
@@ -455,7 +455,7 @@ class Search:
         """Run ``config.strategy`` on the problem of ``spec``.
 
         Args:
-            spec: how to build the problem (e.g. :class:`mpm_ros.problem.PostureSpec`).
+            spec: how to build the problem (e.g. :class:`mpm_ros.core.problem.PostureSpec`).
             config: strategy, budget and limits.
             on_solve: called after every local solve with (solve, distinct minima sorted by
                 cost, whether this solve found a new distinct minimum).

@@ -1,6 +1,6 @@
 """``mpm-soak``: many short requests, a burst of clients and hostile inputs against a node.
 
-The node runs in its own process (``python -m mpm_ros.node``) on a private ROS domain (loopback
+The node runs in its own process (``python -m mpm_ros.ros.node``) on a private ROS domain (loopback
 only, a free id reserved with ``domain_coordinator``) unless ``--here`` keeps the current
 environment's domain (the tests do, their session domain being private already). This process
 is the client and reads the node's resources from ``/proc/<pid>``: resident memory
@@ -225,7 +225,7 @@ class Soak:
         from std_srvs.srv import Trigger
         from visualization_msgs.msg import MarkerArray
 
-        args = [sys.executable, '-m', 'mpm_ros.node', '--ros-args',
+        args = [sys.executable, '-m', 'mpm_ros.ros.node', '--ros-args',
                 '-r', f'__ns:=/{namespace}']
         for name, value in parameters.items():
             args += ['-p', f'{name}:={value}']
@@ -362,7 +362,7 @@ class Soak:
         from std_msgs.msg import String
         from visualization_msgs.msg import Marker, MarkerArray
 
-        from mpm_ros.robot import default_config_path
+        from mpm_ros.core.robot import default_config_path
         urdf = (default_config_path().parent / 'warec1.urdf').read_text()
         report.before_hostile = resources(self.pid)
         self.description_pub.publish(String(data=urdf))

@@ -1,0 +1,1 @@
+"""Command-line tools (suggest, benchmarks, plots, soak, speed); they may import every layer."""

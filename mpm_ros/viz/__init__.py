@@ -1,0 +1,1 @@
+"""Pictures of postures (matplotlib, the ``[viz]`` extra); it imports the core only."""
