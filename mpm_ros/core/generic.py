@@ -14,13 +14,12 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-import numpy.typing as npt
 
 from mpm_ros.core.errors import InvalidInputError
 from mpm_ros.core.minima import reduced_flat_directions
 from mpm_ros.core.sqp import Evaluation, Linearization
+from mpm_ros.core.types import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 CostFunction = Callable[[FloatArray], float]
 GradientFunction = Callable[[FloatArray], Sequence[float] | FloatArray]
 _EMPTY = np.zeros(0)

@@ -17,9 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from mpm_ros.core.types import FloatArray
+
 DEFAULT_DISTINCT_THRESHOLD = 0.1
 COST_RELATIVE_TOLERANCE = 0.05
 

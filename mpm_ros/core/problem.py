@@ -46,8 +46,8 @@ from mpm_ros.core.minima import reduced_flat_directions
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.sqp import Evaluation, Linearization
+from mpm_ros.core.types import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 CostMode = Literal['contact', 'gravity']
 COST_MODES = ('contact', 'gravity')
 GRAVITY = 9.81

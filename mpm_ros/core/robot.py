@@ -36,12 +36,10 @@ import xml.etree.ElementTree as ElementTree
 
 import coal
 import numpy as np
-import numpy.typing as npt
 import pinocchio as pin
 
 from mpm_ros.core.errors import RobotModelError, choices_message
-
-FloatArray = npt.NDArray[np.float64]
+from mpm_ros.core.types import BASE_NQ, BASE_NV, BASE_ORIENTATION, BASE_POSITION, FloatArray
 
 DEFAULT_CONFIG_NAME = 'warec1.toml'
 MAX_URDF_BYTES = 10 * 1024 * 1024
@@ -199,7 +197,7 @@ class RobotModel:
     """A floating-base robot: pinocchio model, collision geometry, actuated joints, feet.
 
     Every actuated joint must have one configuration coordinate (revolute or prismatic); the
-    floating base occupies q[0:7] (position, quaternion xyzw) and v[0:6].
+    floating base occupies q[:BASE_NQ] (position, quaternion xyzw) and v[:BASE_NV].
     """
 
     def __init__(self, config: RobotConfig, urdf_xml: str | None = None) -> None:
@@ -230,13 +228,13 @@ class RobotModel:
             raise RobotModelError(f'pinocchio cannot load URDF {where}: {exc}') from exc
         self.meshes_converted = _convexify_meshes(self.collision_model)
         model = self.model
-        if model.nq - 7 != model.nv - 6:
+        if model.nq - BASE_NQ != model.nv - BASE_NV:
             bad = [model.names[j] for j in range(2, model.njoints) if model.nqs[j] != 1]
             raise RobotModelError(
                 f'URDF {where}: only 1-DoF actuated joints are supported; not: {", ".join(bad)}')
         self.joint_names: tuple[str, ...] = tuple(model.names[j] for j in range(2, model.njoints))
-        self.lower: FloatArray = np.array(model.lowerPositionLimit[7:], dtype=float)
-        self.upper: FloatArray = np.array(model.upperPositionLimit[7:], dtype=float)
+        self.lower: FloatArray = np.array(model.lowerPositionLimit[BASE_NQ:], dtype=float)
+        self.upper: FloatArray = np.array(model.upperPositionLimit[BASE_NQ:], dtype=float)
         unlimited = ~(np.isfinite(self.lower) & np.isfinite(self.upper)) | \
             (self.lower >= self.upper)
         # URDF continuous/limitless joints: bound them to one turn so sampling is defined.
@@ -281,14 +279,14 @@ class RobotModel:
     def nominal_configuration(self) -> FloatArray:
         """The config's nominal q (nq): base pose and joints, unlisted joints at 0, clamped."""
         q = np.zeros(self.model.nq)
-        q[:3] = self.config.base_position
-        q[3:7] = self.config.base_orientation_xyzw
+        q[BASE_POSITION] = self.config.base_position
+        q[BASE_ORIENTATION] = self.config.base_orientation_xyzw
         joints = np.clip(np.zeros(len(self.joint_names)), self.lower, self.upper)
         for name, value in self.config.nominal_joints:
             if name not in self.joint_index:
                 raise RobotModelError(choices_message('joint in [nominal.joints]', name,
                                                       self.joint_names))
             joints[self.joint_index[name]] = value
-        q[7:] = np.clip(joints, self.lower, self.upper)
+        q[BASE_NQ:] = np.clip(joints, self.lower, self.upper)
         return q
 

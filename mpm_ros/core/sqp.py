@@ -40,8 +40,8 @@ import osqp
 from scipy import sparse
 
 from mpm_ros.core.errors import ConfigError
+from mpm_ros.core.types import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 PROBE_HESSIAN_SCALE = 1e-3
 logger = logging.getLogger('mpm_ros.sqp')
 OSQP_SIGINT = int(osqp.constant('OSQP_SIGINT'))

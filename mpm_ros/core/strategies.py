@@ -29,13 +29,12 @@ import time
 from typing import Any, Literal, Protocol
 
 import numpy as np
-import numpy.typing as npt
 
 from mpm_ros.core.errors import ConfigError, choices_message
 from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
 from mpm_ros.core.sqp import SqpProblem, SqpResult, SqpSettings, SqpSolver
+from mpm_ros.core.types import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 Strategy = Literal['mpm', 'nominal', 'uniform']
 STRATEGIES: tuple[str, ...] = ('mpm', 'nominal', 'uniform')
 DEFAULT_SIGMA_DEG: dict[str, float] = {'mpm': 5.0, 'nominal': 20.0, 'uniform': 0.0}

@@ -28,7 +28,6 @@ from builtin_interfaces.msg import Duration, Time
 import coal
 from geometry_msgs.msg import Pose, PoseArray
 import numpy as np
-import numpy.typing as npt
 import pinocchio as pin
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
@@ -41,8 +40,8 @@ from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import Posture
 from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
 from mpm_ros.core.strategies import RunResult
+from mpm_ros.core.types import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 MsgT = TypeVar('MsgT')
 ObstacleKey = tuple[str, int]
 

@@ -40,8 +40,8 @@ import pinocchio as pin
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureProblem
 from mpm_ros.core.strategies import RunResult
+from mpm_ros.core.types import BASE_NQ, BASE_ORIENTATION, BASE_POSITION, FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 # Drawing items in order: polygons (screen), face colours, edge colours, edge widths.
 _Layer = tuple[list[FloatArray], FloatArray, FloatArray, FloatArray]
 
@@ -747,21 +747,21 @@ def configuration(problem: PostureProblem, joints: Mapping[str, float],
     for name, value in joints.items():
         if name not in index:
             raise ValueError(f'configuration: the robot has no joint {name!r}')
-        q[7 + index[name]] = float(value)
+        q[BASE_NQ + index[name]] = float(value)
     if base_position is not None and base_orientation_xyzw is not None:
-        q[:3] = base_position
+        q[BASE_POSITION] = base_position
         quaternion = np.asarray(base_orientation_xyzw, dtype=float)
-        q[3:7] = quaternion / np.linalg.norm(quaternion)
+        q[BASE_ORIENTATION] = quaternion / np.linalg.norm(quaternion)
         return q
     model = problem.robot.model
     data = model.createData()
     foot = problem.robot.foot_frame_ids[0]
     pin.framesForwardKinematics(model, data, problem.nominal_q)
     target = data.oMf[foot].copy()
-    q[:3] = 0.0
-    q[3:7] = [0.0, 0.0, 0.0, 1.0]
+    q[BASE_POSITION] = 0.0
+    q[BASE_ORIENTATION] = [0.0, 0.0, 0.0, 1.0]
     pin.framesForwardKinematics(model, data, q)
     base = target * data.oMf[foot].inverse()
-    q[:3] = base.translation
-    q[3:7] = pin.Quaternion(base.rotation).coeffs()  # x, y, z, w
+    q[BASE_POSITION] = base.translation
+    q[BASE_ORIENTATION] = pin.Quaternion(base.rotation).coeffs()  # x, y, z, w
     return q
