@@ -10,6 +10,7 @@ from mpm_ros.core.errors import InfeasibleNominalError, InvalidInputError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.terms.static_torque import min_torque_wrenches
 
 CONFIG = str(default_config_path())
 
@@ -62,11 +63,10 @@ def test_foot_and_com_jacobians_match_finite_differences(problem, seed):
 def test_distance_gradients_match_finite_differences(problem, seed):
     # Random (not symmetric) postures: distance gradients are one-sided at parallel faces.
     q = random_interior_posture(problem, seed)
-    problem.evaluate(q)
-    problem.linearize(q, with_hessian=False)
-    pairs, _, results = problem._near_pairs()
+    kin = problem.kinematics.at(q, derivatives=True)
+    pairs, _, results = problem.collisions.near_pairs(kin)
     assert pairs.size > 0
-    analytic = problem._distance_gradients(pairs, results)
+    analytic = problem.collisions.distance_gradients(kin, pairs, results)
     numeric = central_difference(problem, q, lambda x: problem.distances(x)[pairs], eps=1e-4)
     np.testing.assert_allclose(analytic, numeric, atol=2e-3)
 
@@ -74,18 +74,22 @@ def test_distance_gradients_match_finite_differences(problem, seed):
 def test_contact_wrenches_balance_the_floating_base():
     problem = PostureSpec(CONFIG).build()
     q = random_interior_posture(problem, 7)
-    kin = problem._kinematics(q, jacobians=True)
-    gravity = np.asarray(pin.computeGeneralizedGravity(problem.model, problem.data, q))
-    wrenches, _ = problem._contact_wrenches(gravity, kin.foot_jacobians)
-    residual = gravity - np.vstack(kin.foot_jacobians).T @ wrenches
+    kin = problem.kinematics.at(q)
+    feet = problem.robot.foot_frame_ids
+    jacobians = [kin.frame_jacobians[f] for f in feet]
+    gravity = np.asarray(pin.computeGeneralizedGravity(problem.model, problem.model.createData(),
+                                                       q))
+    wrenches, _ = min_torque_wrenches(gravity, jacobians)
+    np.testing.assert_array_equal(wrenches, problem.static_torque.wrenches(kin))
+    residual = gravity - np.vstack(jacobians).T @ wrenches
     np.testing.assert_allclose(residual[:6], 0.0, atol=1e-8)
     # The feet carry the robot's weight (wrenches are in the feet's local frames).
-    total_vertical = sum((problem.data.oMf[f].rotation @ wrenches[6 * k:6 * k + 3])[2]
-                         for k, f in enumerate(problem.robot.foot_frame_ids))
+    total_vertical = sum((kin.frame_placements[f].rotation @ wrenches[6 * k:6 * k + 3])[2]
+                         for k, f in enumerate(feet))
     assert total_vertical == pytest.approx(problem.robot.total_mass * 9.81, rel=0.05)
     # And the torques are the minimum-norm ones: random equilibrium-preserving changes of the
     # wrenches only increase Σ τ².
-    jb, ja = np.vstack(kin.foot_jacobians)[:, :6], np.vstack(kin.foot_jacobians)[:, 6:]
+    jb, ja = np.vstack(jacobians)[:, :6], np.vstack(jacobians)[:, 6:]
     null = np.linalg.svd(jb.T)[2][6:].T
     rng = np.random.default_rng(0)
     best = float(residual[6:] @ residual[6:])
@@ -181,3 +185,23 @@ def test_contact_report_gives_feet_loads_and_cop_margins():
     assert all(m is not None and m > 0 for m in posture.cop_margins)
     gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build()
     assert gravity.posture(gravity.nominal_x).foot_normal_forces == ()
+
+
+def test_terms_read_only_the_kinematics_they_are_given(problem):
+    # Kinematics computed at q1, then the problem busy at q2: the terms still answer for q1.
+    q1, q2 = random_interior_posture(problem, 8), random_interior_posture(problem, 9)
+    kin = problem.kinematics.at(q1, derivatives=True)
+    expected = problem.linearize(q1, with_hessian=False)
+    problem.linearize(q2, with_hessian=False)
+    problem.check(q2)
+    rows = [term.linearize(kin) for term in problem.inequalities]
+    np.testing.assert_array_equal(np.concatenate([v for v, _ in rows]), expected.ineq)
+    np.testing.assert_array_equal(np.vstack([j for _, j in rows]), expected.ineq_jacobian)
+    values, jacobian = problem.feet.linearize(kin)
+    np.testing.assert_array_equal(values, expected.eq)
+    np.testing.assert_array_equal(jacobian, expected.eq_jacobian)
+    cost = problem.static_torque.linearize(kin)
+    assert cost.value / problem.cost_scale == expected.cost
+    np.testing.assert_array_equal(cost.gradient / problem.cost_scale, expected.gradient)
+    with pytest.raises(ValueError, match='without derivatives'):
+        problem.support.linearize(problem.kinematics.at(q1))

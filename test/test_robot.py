@@ -115,7 +115,7 @@ def test_a_new_robot_needs_only_a_urdf_and_a_config(mesh_robot):
     problem = PostureProblem(robot, obstacles=(wall,))
     assert problem.check(problem.nominal_x).feasible
     # The torso mesh is paired with the obstacle (obstacles sit on the universe joint).
-    labels = ' '.join(problem._pair_labels)
+    labels = ' '.join(problem.collisions.labels)
     assert "torso / obstacle 'wall'" in labels
 
 

@@ -9,13 +9,11 @@ tangent space (nv = 6 + n_joints), so the base quaternion never needs a norm con
                 A c_xy(q) <= b − com_margin     (COM ground projection in the support polygon)
                 d_k(q) >= collision_margin      (signed distance, self pairs and obstacles)
 
-Cost modes:
-    * ``contact`` (default): τ = S (g(q) − J_c(q)ᵀ λ*) where the feet wrenches λ* ∈ R¹² minimize
-      Σ τ² subject to the floating-base equilibrium B (g − J_cᵀ λ) = 0. With w = [ν; 2τ] (ν the
-      multipliers of the equilibrium), the envelope theorem gives the exact gradient
-      ∇f = (∂r/∂q)ᵀ w, r(q, λ) = g(q) − J_c(q)ᵀ λ at fixed λ = λ* (pinocchio's static-torque
-      derivatives).
-    * ``gravity``: τ = S g(q), contacts ignored (TrajOpt's humanoid ``static_torque`` term).
+Each line is a term of :mod:`mpm_ros.core.terms` (static torque with its cost modes, feet,
+support polygon, collisions), evaluated at a :class:`~mpm_ros.core.kinematics.Kinematics`
+computed once per point; :class:`PostureProblem` sets them up, stacks them for the SQP
+(:meth:`PostureProblem.linearize`, :meth:`PostureProblem.evaluate`) and checks and reports
+final postures.
 
 Internally the cost is divided by ``cost_scale`` = (m g · 0.1 m)² so that the SQP's penalties and
 tolerances are robot independent; every reported cost is in (N·m)².
@@ -25,15 +23,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import lru_cache, reduce
 import logging
 import math
-from typing import Literal
-import warnings
+import operator
 
-import coal
 import numpy as np
-import numpy.typing as npt
 import pinocchio as pin
 
 from mpm_ros.core.errors import (
@@ -42,16 +37,25 @@ from mpm_ros.core.errors import (
     InvalidInputError,
     choices_message,
 )
+from mpm_ros.core.kinematics import Kinematics, KinematicsModel
 from mpm_ros.core.minima import reduced_flat_directions
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.sqp import Evaluation, Linearization
-from mpm_ros.core.types import FloatArray
+from mpm_ros.core.terms import ConstraintTerm, CostLinearization, CostTerm
+from mpm_ros.core.terms.collisions import Collisions, collision_geometry
+from mpm_ros.core.terms.feet import FeetPoses, flat_targets
+from mpm_ros.core.terms.static_torque import COST_MODES, CostMode, StaticTorque
+from mpm_ros.core.terms.support_polygon import SupportPolygon
+from mpm_ros.core.types import (
+    BASE_NQ,
+    BASE_NV,
+    BASE_ORIENTATION,
+    BASE_POSITION,
+    FloatArray,
+)
 
-CostMode = Literal['contact', 'gravity']
-COST_MODES = ('contact', 'gravity')
 GRAVITY = 9.81
-INACTIVE_ROW = -1.0
 logger = logging.getLogger('mpm_ros')
 
 
@@ -148,49 +152,12 @@ class Posture:
         }
 
 
-def convex_hull_2d(points: FloatArray) -> FloatArray:
-    """Counter-clockwise convex hull of 2D points (Andrew's monotone chain)."""
-    pts = sorted({(float(x), float(y)) for x, y in points})
-
-    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list[tuple[float, float]] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    upper: list[tuple[float, float]] = []
-    for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def halfplanes(hull: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Outward unit normals A and offsets b with A p <= b inside a counter-clockwise hull."""
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals, np.einsum('ij,ij->i', normals, hull)
-
-
-@dataclass
-class _Kinematics:
-    """Shared intermediate values at one q."""
-
-    q: FloatArray
-    foot_errors: list[FloatArray] = field(default_factory=list)
-    foot_local: list[pin.SE3] = field(default_factory=list)
-    foot_jacobians: list[FloatArray] = field(default_factory=list)
-
-
 class PostureProblem:
     """Constraints, cost and checks of one posture problem (a robot, a nominal, obstacles).
 
     Implements the :class:`mpm_ros.core.sqp.SqpProblem` protocol and what the search strategies
-    need.
+    need. The terms are attributes (``static_torque``, ``feet``, ``support``, ``collisions``);
+    ``costs``, ``equalities`` and ``inequalities`` list them in the order they are stacked.
     """
 
     def __init__(
@@ -209,9 +176,8 @@ class PostureProblem:
 
         """
         self.robot = robot
-        self.settings = settings or ProblemSettings()
+        self.settings = s = settings or ProblemSettings()
         self.model = robot.model
-        self.data = self.model.createData()
         self.warnings: list[str] = []
         self.obstacles = tuple(obstacles)
         names = [o.name for o in self.obstacles]
@@ -222,78 +188,25 @@ class PostureProblem:
         self.joint_names = robot.joint_names
         self.lower = robot.lower
         self.upper = robot.upper
-        self._foot_ids = robot.foot_frame_ids
-        self._foot_parent_joints = [self.model.frames[f].parentJoint for f in self._foot_ids]
-        self._foot_in_joint = [self.model.frames[f].placement for f in self._foot_ids]
-        self._setup_collisions()
+        feet = robot.foot_frame_ids
+        geom_model, pairs = collision_geometry(robot, self.obstacles, s.self_collision)
+        self.kinematics = KinematicsModel(self.model, geom_model, feet)
+        self.collisions = Collisions(self.model, geom_model, pairs, s.collision_margin,
+                                     s.activation_distance, s.max_active_pairs)
         self.nominal_q = self._nominal(nominal_joints)
-        self.foot_targets = self._foot_targets(self.nominal_q)
-        corners = [(target.act(c))[:2] for target, foot in zip(self.foot_targets,
-                   robot.config.feet) for c in foot.corners()]
-        self.support_hull = convex_hull_2d(np.array(corners))
-        self._com_normals, self._com_offsets = halfplanes(self.support_hull)
-        self._check_nominal_collisions()
+        nominal = self.kinematics.at(self.nominal_q)
+        self.foot_targets = flat_targets([nominal.frame_placements[f] for f in feet])
+        self.feet = FeetPoses(feet, self.foot_targets)
+        self.support = SupportPolygon.under_feet(self.foot_targets, robot.config.feet,
+                                                 s.com_margin)
+        self.support_hull = self.support.hull
+        self.static_torque = StaticTorque(self.model, feet, s.cost)
+        self.costs: tuple[CostTerm, ...] = (self.static_torque,)
+        self.equalities: tuple[ConstraintTerm, ...] = (self.feet,)
+        self.inequalities: tuple[ConstraintTerm, ...] = (self.support, self.collisions)
+        self._check_nominal_collisions(nominal)
 
     # -- set-up ---------------------------------------------------------------------------
-
-    def _setup_collisions(self) -> None:
-        robot = self.robot
-        geom_model = robot.collision_model.copy()
-        robot_geoms = len(geom_model.geometryObjects)
-        pairs = list(robot.self_collision_pairs) if self.settings.self_collision else []
-        for obstacle in self.obstacles:
-            obj = pin.GeometryObject(f'obstacle:{obstacle.name}', 0, 0, obstacle.placement(),
-                                     obstacle.geometry())
-            gid = geom_model.addGeometryObject(obj)
-            # Obstacles sit on the universe joint, the floating base's parent: pair them with
-            # every robot geometry explicitly rather than through a parent-child filter.
-            pairs.extend((g, gid) for g in range(robot_geoms))
-        geom_model.removeAllCollisionPairs()
-        for a, b in pairs:
-            geom_model.addCollisionPair(pin.CollisionPair(a, b))
-        self.geom_model = geom_model
-        self.geom_data = pin.GeometryData(geom_model)
-        for request in self.geom_data.distanceRequests:
-            request.enable_signed_distance = True
-            # Repeatable distances: no GJK guess carried over from the previous query.
-            request.gjk_initial_guess = coal.GJKInitialGuess.DefaultGuess
-            with warnings.catch_warnings():
-                # Deprecated in coal 3, but still defaults to True and still overrides the
-                # initial-guess setting: switched off explicitly, or results drift by ~1e-7.
-                warnings.simplefilter('ignore', DeprecationWarning)
-                request.enable_cached_gjk_guess = False
-            # 1e-6 m (the default) makes distance differences noisy; below 1e-8 GJK can fail.
-            request.gjk_tolerance = 1e-7
-            request.epa_tolerance = 1e-7
-        self._pairs = np.array(pairs, dtype=int).reshape(-1, 2)
-        self._pair_joints = np.array(
-            [[geom_model.geometryObjects[a].parentJoint, geom_model.geometryObjects[b].parentJoint]
-             for a, b in pairs], dtype=int).reshape(-1, 2)
-        self._pair_labels = [self._geom_label(a) + ' / ' + self._geom_label(b) for a, b in pairs]
-        centers, radii = [], []
-        for geom in geom_model.geometryObjects:
-            geom.geometry.computeLocalAABB()
-            centers.append(np.asarray(geom.geometry.aabb_center, dtype=float).copy())
-            radii.append(float(geom.geometry.aabb_radius))
-        self._geom_centers = centers
-        radius = np.array(radii)
-        self._pair_radii = radius[self._pairs[:, 0]] + radius[self._pairs[:, 1]] if pairs else \
-            np.zeros(0)
-        # Row j: the velocity columns that move joint j (its support chain); universe: none.
-        model = self.model
-        masks = np.zeros((model.njoints, model.nv))
-        for joint in range(1, model.njoints):
-            for ancestor in model.supports[joint]:
-                if ancestor > 0:
-                    start = model.idx_vs[ancestor]
-                    masks[joint, start:start + model.nvs[ancestor]] = 1.0
-        self._support_masks = masks
-
-    def _geom_label(self, gid: int) -> str:
-        geom = self.geom_model.geometryObjects[gid]
-        if geom.name.startswith('obstacle:'):
-            return f"obstacle '{geom.name.removeprefix('obstacle:')}'"
-        return str(self.model.frames[geom.parentFrame].name)
 
     def _nominal(self, nominal_joints: Mapping[str, float] | None) -> FloatArray:
         q = self.robot.nominal_configuration()
@@ -305,23 +218,24 @@ class PostureProblem:
                         choices_message('joint in the nominal posture', name, self.joint_names))
                 if not math.isfinite(value):
                     raise InvalidInputError(f'nominal joint {name!r} is {value}, not finite')
-                q[7 + index[name]] = value
-        joints = q[7:]
+                q[BASE_NQ + index[name]] = value
+        joints = q[BASE_NQ:]
         clamped = np.clip(joints, self.lower, self.upper)
         for i in np.flatnonzero(np.abs(clamped - joints) > 0):
             message = (f'nominal joint {self.joint_names[i]!r} = {joints[i]:.4f} rad is outside '
                        f'[{self.lower[i]:.4f}, {self.upper[i]:.4f}]; clamped')
             self.warnings.append(message)
             logger.warning(message)
-        q[7:] = clamped
+        q[BASE_NQ:] = clamped
         # Seat the robot: move the base vertically so the feet rest on z = 0 on average.
-        pin.framesForwardKinematics(self.model, self.data, q)
-        heights = [self.data.oMf[f].translation[2] for f in self._foot_ids]
+        feet = self.robot.foot_frame_ids
+        standing = self.kinematics.at(q)
+        heights = [standing.frame_placements[f].translation[2] for f in feet]
         q[2] -= float(np.mean(heights))
-        pin.framesForwardKinematics(self.model, self.data, q)
+        seated = self.kinematics.at(q)
         tol = self.settings.nominal_foot_tolerance
-        for foot, fid in zip(self.robot.config.feet, self._foot_ids):
-            placement = self.data.oMf[fid]
+        for foot, fid in zip(self.robot.config.feet, feet):
+            placement = seated.frame_placements[fid]
             height = float(placement.translation[2])
             tilt = float(math.acos(max(-1.0, min(1.0, placement.rotation[2, 2]))))
             if abs(height) > tol or tilt > tol:
@@ -331,24 +245,13 @@ class PostureProblem:
                     f'{tol} m / rad)')
         return q
 
-    def _foot_targets(self, q: FloatArray) -> list[pin.SE3]:
-        pin.framesForwardKinematics(self.model, self.data, q)
-        targets = []
-        for fid in self._foot_ids:
-            placement = self.data.oMf[fid]
-            x_axis = placement.rotation[:, 0]
-            yaw = math.atan2(x_axis[1], x_axis[0])
-            position = np.array([placement.translation[0], placement.translation[1], 0.0])
-            targets.append(pin.SE3(pin.utils.rpyToMatrix(0.0, 0.0, yaw), position))
-        return targets
-
-    def _check_nominal_collisions(self) -> None:
-        distances = self.distances(self.nominal_q)
+    def _check_nominal_collisions(self, nominal: Kinematics) -> None:
+        distances = self.collisions.distances(nominal)
         if distances.size and distances.min() < 0.0:
             worst = int(np.argmin(distances))
             raise InfeasibleNominalError(
-                f'the nominal posture is in collision: {self._pair_labels[worst]} penetrate by '
-                f'{-distances[worst] * 1000:.1f} mm')
+                f'the nominal posture is in collision: {self.collisions.labels[worst]} '
+                f'penetrate by {-distances[worst] * 1000:.1f} mm')
 
     # -- SqpProblem protocol --------------------------------------------------------------
 
@@ -359,20 +262,20 @@ class PostureProblem:
 
     @property
     def eq_dim(self) -> int:
-        """Two 6D foot poses."""
-        return 12
+        """Rows of the equality terms (two 6D foot poses)."""
+        return sum(term.dim for term in self.equalities)
 
     @property
     def ineq_dim(self) -> int:
-        """Support-polygon edges, then the linearized collision pairs (padded)."""
-        return len(self._com_offsets) + self.settings.max_active_pairs
+        """Rows of the inequality terms: support-polygon edges, then collision pairs (padded)."""
+        return sum(term.dim for term in self.inequalities)
 
     def step_bounds(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Joint limits as bounds on dx; the base is free."""
         lower = np.full(self.tangent_dim, -np.inf)
         upper = np.full(self.tangent_dim, np.inf)
-        lower[6:] = self.lower - x[7:]
-        upper[6:] = self.upper - x[7:]
+        lower[BASE_NV:] = self.lower - x[BASE_NQ:]
+        upper[BASE_NV:] = self.upper - x[BASE_NQ:]
         return lower, upper
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
@@ -381,213 +284,59 @@ class PostureProblem:
         The QP honours the limits only to its tolerance; clipping is the exact projection.
         """
         out = np.asarray(pin.integrate(self.model, x, dx))
-        np.clip(out[7:], self.lower, self.upper, out=out[7:])
+        np.clip(out[BASE_NQ:], self.lower, self.upper, out=out[BASE_NQ:])
         return out
 
     def linearize(self, x: FloatArray, with_hessian: bool) -> Linearization:
-        """Values and exact first derivatives at x (see the module docstring)."""
-        kin = self._kinematics(x, jacobians=True)
-        eq = np.concatenate(kin.foot_errors)
-        eq_jac = np.vstack([pin.Jlog6(m) @ j for m, j in zip(kin.foot_local, kin.foot_jacobians)])
-        cost, grad, tau_jac = self._cost(kin, derivatives=True)
-        assert grad is not None and tau_jac is not None
-        hessian = 2.0 * tau_jac.T @ tau_jac / self.cost_scale if with_hessian else None
-        com_vals, com_jac = self._com_rows(x, jacobian=True)
-        col_vals, col_jac = self._collision_rows(jacobian=True)
-        assert com_jac is not None and col_jac is not None
+        """Every term's values and exact first derivatives at x, stacked (scaled cost)."""
+        kin = self.kinematics.at(x, derivatives=True)
+        cost = _sum_costs([term.linearize(kin) for term in self.costs])
+        eq = [term.linearize(kin) for term in self.equalities]
+        ineq = [term.linearize(kin) for term in self.inequalities]
+        residual = cost.residual_jacobian
+        hessian = 2.0 * residual.T @ residual / self.cost_scale if with_hessian else None
         return Linearization(
-            cost=cost / self.cost_scale, gradient=grad / self.cost_scale, hessian=hessian,
-            eq=eq, eq_jacobian=eq_jac,
-            ineq=np.concatenate([com_vals, col_vals]),
-            ineq_jacobian=np.vstack([com_jac, col_jac]))
+            cost=cost.value / self.cost_scale, gradient=cost.gradient / self.cost_scale,
+            hessian=hessian,
+            eq=np.concatenate([v for v, _ in eq]), eq_jacobian=np.vstack([j for _, j in eq]),
+            ineq=np.concatenate([v for v, _ in ineq]),
+            ineq_jacobian=np.vstack([j for _, j in ineq]))
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x (cost scaled, constraints in metres and radians)."""
-        kin = self._kinematics(x, jacobians=self.settings.cost == 'contact')
-        cost, _, _ = self._cost(kin, derivatives=False)
-        com_vals, _ = self._com_rows(x, jacobian=False)
-        col_vals, _ = self._collision_rows(jacobian=False)
-        return Evaluation(cost=cost / self.cost_scale, eq=np.concatenate(kin.foot_errors),
-                          ineq=np.concatenate([com_vals, col_vals]))
+        kin = self.kinematics.at(x)
+        return Evaluation(cost=self._cost(kin) / self.cost_scale,
+                          eq=np.concatenate([term.values(kin) for term in self.equalities]),
+                          ineq=np.concatenate([term.values(kin) for term in self.inequalities]))
 
-    # -- pieces ---------------------------------------------------------------------------
-
-    def _kinematics(self, q: FloatArray, jacobians: bool) -> _Kinematics:
-        model, data = self.model, self.data
-        if jacobians:
-            pin.computeJointJacobians(model, data, q)
-        else:
-            pin.forwardKinematics(model, data, q)
-        pin.updateFramePlacements(model, data)
-        pin.updateGeometryPlacements(model, data, self.geom_model, self.geom_data)
-        kin = _Kinematics(q=q)
-        for fid, target in zip(self._foot_ids, self.foot_targets):
-            local = target.actInv(data.oMf[fid])
-            kin.foot_local.append(local)
-            kin.foot_errors.append(np.asarray(pin.log6(local).vector))
-            if jacobians:
-                kin.foot_jacobians.append(
-                    pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL))
-        return kin
-
-    def _cost(self, kin: _Kinematics,
-              derivatives: bool) -> tuple[float, FloatArray | None, FloatArray | None]:
-        """Unscaled cost, its gradient and the static-torque Jacobian ∂τ/∂q (λ fixed)."""
-        model, data, q = self.model, self.data, kin.q
-        gravity = np.asarray(pin.computeGeneralizedGravity(model, data, q))
-        if self.settings.cost == 'gravity':
-            tau = gravity[6:]
-            cost = float(tau @ tau)
-            if not derivatives:
-                return cost, None, None
-            dg = np.asarray(pin.computeGeneralizedGravityDerivatives(model, data, q))
-            tau_jac = dg[6:]
-            return cost, 2.0 * tau_jac.T @ tau, tau_jac
-        wrenches, multipliers = self._contact_wrenches(gravity, kin.foot_jacobians)
-        jc = np.vstack(kin.foot_jacobians)
-        residual = gravity - jc.T @ wrenches
-        tau = residual[6:]
-        cost = float(tau @ tau)
-        if not derivatives:
-            return cost, None, None
-        fext = self._joint_forces(wrenches)
-        dr = np.asarray(pin.computeStaticTorqueDerivatives(model, data, q, fext))
-        weights = np.concatenate([multipliers, 2.0 * tau])
-        return cost, dr.T @ weights, dr[6:]
-
-    def _contact_wrenches(self, gravity: FloatArray,
-                          foot_jacobians: list[FloatArray]) -> tuple[FloatArray, FloatArray]:
-        """Feet wrenches λ (LOCAL frames) minimizing Σ τ² under the base equilibrium, and ν.
-
-        KKT of  min ‖g_a − J_aᵀ λ‖²  s.t.  J_bᵀ λ = g_b :
-            [2 J_a J_aᵀ   −J_b] [λ]   [2 J_a g_a]
-            [J_bᵀ          0  ] [ν] = [g_b      ]
-        """
-        jc = np.vstack(foot_jacobians)
-        jb, ja = jc[:, :6], jc[:, 6:]
-        n_l = jc.shape[0]
-        kkt = np.zeros((n_l + 6, n_l + 6))
-        kkt[:n_l, :n_l] = 2.0 * ja @ ja.T
-        kkt[:n_l, n_l:] = -jb
-        kkt[n_l:, :n_l] = jb.T
-        rhs = np.concatenate([2.0 * ja @ gravity[6:], gravity[:6]])
-        try:
-            sol = np.linalg.solve(kkt, rhs)
-        except np.linalg.LinAlgError:
-            sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-        return sol[:n_l], sol[n_l:]
-
-    def _joint_forces(self, wrenches: FloatArray) -> list[pin.Force]:
-        fext = [pin.Force.Zero() for _ in range(self.model.njoints)]
-        for k, (joint, placement) in enumerate(zip(self._foot_parent_joints,
-                                                   self._foot_in_joint)):
-            wrench = pin.Force(wrenches[6 * k:6 * k + 3], wrenches[6 * k + 3:6 * k + 6])
-            fext[joint] = fext[joint] + placement.act(wrench)
-        return fext
-
-    def _com_rows(self, q: FloatArray,
-                  jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
-        """A c_xy − (b − margin) <= 0; uses the kinematics already computed at q."""
-        if jacobian:
-            jcom = np.asarray(pin.jacobianCenterOfMass(self.model, self.data, q))
-            com = np.asarray(self.data.com[0])
-        else:
-            com = np.asarray(pin.centerOfMass(self.model, self.data, q, False))
-        values = self._com_normals @ com[:2] - (self._com_offsets - self.settings.com_margin)
-        if not jacobian:
-            return values, None
-        return values, self._com_normals @ jcom[:2]
-
-    def distances(self, q: FloatArray) -> FloatArray:
-        """Signed distances of every checked pair at q, metres."""
-        pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data, q)
-        pin.computeDistances(self.geom_model, self.geom_data)
-        return np.array([r.min_distance for r in self.geom_data.distanceResults])
-
-    def _near_pairs(self) -> tuple[npt.NDArray[np.intp], FloatArray, list[coal.DistanceResult]]:
-        """Pairs within margin + activation distance: (pair indices, distances, results).
-
-        A bounding-sphere test discards far pairs before any exact query (placements must be
-        up to date); each remaining pair gets one exact signed-distance query.
-        """
-        oMg = self.geom_data.oMg
-        centers = np.array([oMg[g].act(c) for g, c in enumerate(self._geom_centers)])
-        gap = np.linalg.norm(centers[self._pairs[:, 0]] - centers[self._pairs[:, 1]], axis=1)
-        gap -= self._pair_radii
-        reach = self.settings.collision_margin + self.settings.activation_distance
-        candidates = np.flatnonzero(gap < reach)
-        results = [pin.computeDistance(self.geom_model, self.geom_data, int(k))
-                   for k in candidates]
-        dist = np.array([r.min_distance for r in results])
-        keep = np.flatnonzero(dist < reach)
-        k_max = self.settings.max_active_pairs
-        if keep.size > k_max:
-            keep = keep[np.argsort(dist[keep])[:k_max]]
-        return candidates[keep], dist[keep], [results[i] for i in keep]
-
-    def _collision_rows(self, jacobian: bool) -> tuple[FloatArray, FloatArray | None]:
-        """Margin − d_k − ∇d_k·dx <= 0 for the closest pairs (placements already updated)."""
-        k_max = self.settings.max_active_pairs
-        values = np.full(k_max, INACTIVE_ROW)
-        jac = np.zeros((k_max, self.tangent_dim)) if jacobian else None
-        if not len(self._pairs):
-            return values, jac
-        near, dist, results = self._near_pairs()
-        values[:near.size] = self.settings.collision_margin - dist
-        if jac is not None and near.size:
-            jac[:near.size] = -self._distance_gradients(near, results)
-        return values, jac
-
-    def _distance_gradients(self, pairs: npt.NDArray[np.intp],
-                            results: list[coal.DistanceResult]) -> FloatArray:
-        """∂d/∂v = nᵀ (J_b(p_b) − J_a(p_a)) per pair, n from a to b.
-
-        With the world-frame joint Jacobians (spatial velocity at the world origin, columns of
-        each joint's support), a point p moves at v_p = v_O + ω × p, so
-        nᵀ v_p = nᵀ J_lin + (p × n)ᵀ J_ang on the support columns.
-        """
-        jac = np.asarray(self.data.J)
-        normals = np.array([r.normal for r in results])
-        grads = np.zeros((len(results), self.tangent_dim))
-        for side, sign in ((0, -1.0), (1, 1.0)):
-            points = np.array([r.getNearestPoint1() if side == 0 else r.getNearestPoint2()
-                               for r in results])
-            rows = normals @ jac[:3] + np.cross(points, normals) @ jac[3:]
-            grads += sign * rows * self._support_masks[self._pair_joints[pairs, side]]
-        return grads
+    def _cost(self, kin: Kinematics) -> float:
+        return reduce(operator.add, [term.value(kin) for term in self.costs])
 
     # -- results --------------------------------------------------------------------------
 
     def cost(self, q: FloatArray) -> float:
         """f(q) in (N·m)²."""
-        kin = self._kinematics(q, jacobians=self.settings.cost == 'contact')
-        return self._cost(kin, derivatives=False)[0]
+        return self._cost(self.kinematics.at(q))
 
     def torques(self, q: FloatArray) -> FloatArray:
         """Static actuated-joint torques at q (N·m) under the configured cost mode."""
-        kin = self._kinematics(q, jacobians=True)
-        gravity = np.asarray(pin.computeGeneralizedGravity(self.model, self.data, q))
-        if self.settings.cost == 'gravity':
-            return gravity[6:]
-        wrenches, _ = self._contact_wrenches(gravity, kin.foot_jacobians)
-        return (gravity - np.vstack(kin.foot_jacobians).T @ wrenches)[6:]
+        return self.static_torque.torques(self.kinematics.at(q))
+
+    def distances(self, q: FloatArray) -> FloatArray:
+        """Signed distances of every checked pair at q, metres."""
+        return self.collisions.distances(self.kinematics.at(q))
 
     def check(self, q: FloatArray) -> Feasibility:
         """The nonlinear feasibility check of the issue: limits, feet, COM, distances >= 0."""
         tol = 1e-9
-        within = bool(np.all(q[7:] >= self.lower - tol) and np.all(q[7:] <= self.upper + tol))
-        pin.framesForwardKinematics(self.model, self.data, q)
-        pos_err, rot_err = [], []
-        for fid, target in zip(self._foot_ids, self.foot_targets):
-            placement = self.data.oMf[fid]
-            pos_err.append(float(np.linalg.norm(placement.translation - target.translation)))
-            rot_err.append(float(np.linalg.norm(
-                pin.log3(target.rotation.T @ placement.rotation))))
-        com = np.asarray(pin.centerOfMass(self.model, self.data, q, False))
-        com_margin = float(np.min(self._com_offsets - self._com_normals @ com[:2]))
-        dist = self.distances(q)
+        joints = q[BASE_NQ:]
+        within = bool(np.all(joints >= self.lower - tol) and np.all(joints <= self.upper + tol))
+        kin = self.kinematics.at(q)
+        pos_err, rot_err = self.feet.pose_errors(kin)
+        com_margin = self.support.com_margin(kin)
+        dist = self.collisions.distances(kin)
         min_distance = float(dist.min()) if dist.size else math.inf
-        closest = self._pair_labels[int(np.argmin(dist))] if dist.size else ''
+        closest = self.collisions.labels[int(np.argmin(dist))] if dist.size else ''
         s = self.settings
         feasible = (within and max(pos_err) <= s.foot_position_tolerance
                     and max(rot_err) <= s.foot_rotation_tolerance
@@ -601,11 +350,13 @@ class PostureProblem:
     def posture(self, q: FloatArray) -> Posture:
         """Describe q for users."""
         report = self.check(q)
+        position, orientation = q[BASE_POSITION], q[BASE_ORIENTATION]
         return Posture(
             cost=self.cost(q), joint_names=self.joint_names,
-            positions=tuple(float(v) for v in q[7:]),
-            base_position=(float(q[0]), float(q[1]), float(q[2])),
-            base_orientation_xyzw=(float(q[3]), float(q[4]), float(q[5]), float(q[6])),
+            positions=tuple(float(v) for v in q[BASE_NQ:]),
+            base_position=(float(position[0]), float(position[1]), float(position[2])),
+            base_orientation_xyzw=(float(orientation[0]), float(orientation[1]),
+                                   float(orientation[2]), float(orientation[3])),
             torques=tuple(float(t) for t in self.torques(q)),
             min_distance=report.min_distance, com_margin=report.com_margin,
             foot_errors=tuple(zip(report.foot_position_errors, report.foot_rotation_errors)),
@@ -615,22 +366,9 @@ class PostureProblem:
         """Normal force and centre-of-pressure margin of each foot (contact mode only)."""
         if self.settings.cost != 'contact':
             return {}
-        kin = self._kinematics(q, jacobians=True)
-        gravity = np.asarray(pin.computeGeneralizedGravity(self.model, self.data, q))
-        wrenches, _ = self._contact_wrenches(gravity, kin.foot_jacobians)
-        forces: list[float | None] = []
-        margins: list[float | None] = []
-        for k, foot in enumerate(self.robot.config.feet):
-            force, moment = wrenches[6 * k:6 * k + 3], wrenches[6 * k + 3:6 * k + 6]
-            forces.append(float(force[2]))
-            if force[2] <= 0.0:
-                margins.append(None)
-                continue
-            # Sole frames have their origin on the sole surface, z up: p_cop = (−m_y, m_x)/f_z.
-            cop_x, cop_y = -moment[1] / force[2], moment[0] / force[2]
-            margins.append(float(min(cop_x - foot.sole_x[0], foot.sole_x[1] - cop_x,
-                                     cop_y - foot.sole_y[0], foot.sole_y[1] - cop_y)))
-        return {'foot_normal_forces': tuple(forces), 'cop_margins': tuple(margins)}
+        forces, margins = self.static_torque.feet_loads(self.kinematics.at(q),
+                                                        self.robot.config.feet)
+        return {'foot_normal_forces': forces, 'cop_margins': margins}
 
     # -- search hooks ---------------------------------------------------------------------
 
@@ -641,19 +379,19 @@ class PostureProblem:
 
     def coordinates(self, x: FloatArray) -> FloatArray:
         """The joint coordinates compared between minima (radians)."""
-        return x[7:]
+        return x[BASE_NQ:]
 
     def perturb(self, x: FloatArray, sigma: float, rng: np.random.Generator) -> FloatArray:
         """X with N(0, σ²) added to every joint (clamped into the limits), base unchanged."""
         out = x.copy()
-        out[7:] = np.clip(x[7:] + rng.normal(0.0, sigma, size=x.shape[0] - 7),
-                          self.lower, self.upper)
+        out[BASE_NQ:] = np.clip(x[BASE_NQ:] + rng.normal(0.0, sigma, size=x.shape[0] - BASE_NQ),
+                                self.lower, self.upper)
         return out
 
     def sample_uniform(self, rng: np.random.Generator) -> FloatArray:
         """Joints uniform within the limits, base at the nominal pose."""
         out = self.nominal_q.copy()
-        out[7:] = rng.uniform(self.lower, self.upper)
+        out[BASE_NQ:] = rng.uniform(self.lower, self.upper)
         return out
 
     def flat_directions(self, x: FloatArray) -> FloatArray:
@@ -667,11 +405,21 @@ class PostureProblem:
         assert lin.hessian is not None
         active = lin.ineq > -1e-4
         constraints = np.vstack([lin.eq_jacobian, lin.ineq_jacobian[active]])
-        return reduced_flat_directions(lin.hessian, constraints, joint_offset=6)
+        return reduced_flat_directions(lin.hessian, constraints, joint_offset=BASE_NV)
 
     def is_feasible(self, x: FloatArray) -> bool:
         """The nonlinear check (:meth:`check`) passes."""
         return self.check(x).feasible
+
+
+def _sum_costs(parts: Sequence[CostLinearization]) -> CostLinearization:
+    """The cost terms added up; their residuals stacked (Σ 2 RᵢᵀRᵢ = 2 RᵀR)."""
+    if len(parts) == 1:
+        return parts[0]
+    return CostLinearization(
+        value=reduce(operator.add, [p.value for p in parts]),
+        gradient=reduce(operator.add, [p.gradient for p in parts]),
+        residual_jacobian=np.vstack([p.residual_jacobian for p in parts]))
 
 
 @lru_cache(maxsize=4)

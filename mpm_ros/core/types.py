@@ -16,4 +16,4 @@ BASE_NQ = 7  # q[:7]: base position (m) and orientation quaternion (x, y, z, w)
 BASE_NV = 6  # v[:6]: base linear (m/s) and angular (rad/s) velocity, or a step of them
 BASE_POSITION = slice(0, 3)
 BASE_ORIENTATION = slice(3, BASE_NQ)
-WRENCH_SIZE = 6  # a 6D force: force (N) then moment (N·m)
+SPATIAL_DIM = 6  # a 6D vector: a twist or pose error (linear, angular), a wrench (force, moment)
