@@ -17,7 +17,7 @@ from mpm_ros.core import sqp
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.strategies import RunConfig, Search, run_search
+from mpm_ros.core.search import RunConfig, Search, run_search
 
 
 def sometimes_nan(x):
@@ -76,7 +76,7 @@ def test_an_exception_in_one_start_is_counted_not_raised():
 
 PARENT = textwrap.dedent("""
     import sys
-    from mpm_ros.core.strategies import RunConfig, Search
+    from mpm_ros.core.search import RunConfig, Search
     search = Search()
     search.warm(2)
     print(' '.join(str(p.pid) for p in search.pool.processes), flush=True)

@@ -12,7 +12,7 @@ import pytest
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.strategies import RunConfig, Search
+from mpm_ros.core.search import RunConfig, Search
 from mpm_ros.tools.cli import run
 from mpm_ros.viz import gallery
 from mpm_ros.viz.gallery import (

@@ -10,7 +10,15 @@ from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.minima import MinimaSet, Minimum
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.strategies import RunConfig, Search, run_search
+from mpm_ros.core.search import RunConfig, Search, Tally, run_search
+from mpm_ros.core.strategies import (
+    STRATEGIES,
+    LocalSolve,
+    MaxSigmaMin,
+    Starts,
+    strategy_named,
+)
+from mpm_ros.core.workers import start_indices
 
 SPEC = PostureSpec(str(default_config_path()))
 
@@ -118,3 +126,42 @@ def test_dedupe_merges_points_along_a_flat_valley_and_keeps_the_cheaper():
 def test_impossible_run_configs_are_refused(bad):
     with pytest.raises(ConfigError):
         RunConfig(**bad)
+
+
+def test_strategy_objects_answer_centre_and_start_i(search):
+    problem, solver = search.problem(SPEC)
+    assert STRATEGIES == ('mpm', 'nominal', 'uniform')
+    with pytest.raises(ConfigError, match='valid: mpm, nominal, uniform'):
+        strategy_named('auto')
+    nominal = strategy_named('nominal')
+    centre, maximum = nominal.centre(problem, solver, deadline=math.inf, should_stop=bool)
+    assert maximum is None and np.array_equal(centre, problem.nominal_x)
+    starts = Starts(nominal, centre, 0.3, seed=4)
+    # Start i depends on (seed, i) alone, whichever process asks and in whatever order.
+    later, first = starts.point(problem, 5), starts.point(problem, 0)
+    assert np.array_equal(first, starts.point(problem, 0))
+    assert np.array_equal(later, Starts(nominal, centre, 0.3, seed=4).point(problem, 5))
+    assert not np.array_equal(first, later)
+    assert np.array_equal(first[:7], problem.nominal_x[:7])
+    uniform = Starts(strategy_named('uniform'), centre, 0.3, seed=4).point(problem, 0)
+    assert np.all(uniform[7:] >= problem.lower) and np.all(uniform[7:] <= problem.upper)
+    assert isinstance(strategy_named('mpm'), MaxSigmaMin)
+
+
+def test_start_indices_interleave_without_overlap():
+    slots = [list(start_indices(slot, 3, 10)) for slot in range(3)]
+    assert slots == [[0, 3, 6, 9], [1, 4, 7], [2, 5, 8]]
+    assert sorted(i for s in slots for i in s) == list(range(10))
+
+
+def test_tally_counts_solves_and_the_first_feasible_time():
+    def solve(feasible, status='converged', at=1.0):
+        return LocalSolve(index=0, x=np.zeros(2), cost=0.0, converged=feasible,
+                          feasible=feasible, status=status, iterations=1, elapsed_s=0.1,
+                          finished_at_s=at, flat_directions=np.zeros((0, 2)) if feasible else None)
+    tally = Tally()
+    assert not tally.count(solve(False, 'qp_failure', at=0.5))
+    assert tally.count(solve(True, at=0.7))
+    assert tally.count(solve(True, at=0.9))
+    assert (tally.solves, tally.converged, tally.feasible, tally.dropped) == (3, 2, 2, 1)
+    assert tally.first_feasible_s == 0.7

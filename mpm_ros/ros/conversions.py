@@ -39,7 +39,7 @@ from mpm_ros.core.errors import InvalidInputError, MpmError, RobotModelError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import Posture
 from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
-from mpm_ros.core.strategies import RunResult
+from mpm_ros.core.search import RunResult
 from mpm_ros.core.types import FloatArray
 
 MsgT = TypeVar('MsgT')

@@ -9,7 +9,7 @@ Subscriptions: ``nominal_joint_states`` (sensor_msgs/JointState), ``obstacles``
 (visualization_msgs/MarkerArray: ghost robots of the postures, for RViz or Foxglove).
 
 The node is thin: message validation lives in :mod:`mpm_ros.ros.conversions`, the search in
-:mod:`mpm_ros.core.strategies`. Subscriptions are raw so that oversized messages are refused before
+:mod:`mpm_ros.core.search`. Subscriptions are raw so that oversized messages are refused before
 rclpy turns them into Python objects.
 """
 
@@ -55,14 +55,8 @@ from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import COST_MODES, Posture, PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
-from mpm_ros.core.strategies import (
-    MAX_BUDGET_S,
-    STRATEGIES,
-    LocalSolve,
-    RunConfig,
-    RunResult,
-    Search,
-)
+from mpm_ros.core.search import MAX_BUDGET_S, RunConfig, RunResult, Search
+from mpm_ros.core.strategies import STRATEGIES, LocalSolve
 from mpm_ros.ros.conversions import (
     MAX_JOINT_STATE_BYTES,
     MAX_MARKER_ARRAY_BYTES,

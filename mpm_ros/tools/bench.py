@@ -39,7 +39,8 @@ import numpy as np
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.strategies import STRATEGIES, RunConfig, RunResult, Search
+from mpm_ros.core.search import RunConfig, RunResult, Search
+from mpm_ros.core.strategies import STRATEGIES
 
 SCENARIOS: tuple[str, ...] = ('S1', 'S2')
 # In front of the hanging left arm (x = 0, y = 0.40, z 0.6..1.6) at elbow height, 5 cm clear

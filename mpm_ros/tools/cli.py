@@ -21,7 +21,8 @@ from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
 from mpm_ros.core.problem import COST_MODES, PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.strategies import STRATEGIES, LocalSolve, RunConfig, RunResult, Search
+from mpm_ros.core.search import RunConfig, RunResult, Search
+from mpm_ros.core.strategies import STRATEGIES, LocalSolve
 
 DEFAULT_BUDGET_S = 3.0
 

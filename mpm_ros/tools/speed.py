@@ -14,7 +14,8 @@ import statistics
 
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.strategies import STRATEGIES, RunConfig, Search
+from mpm_ros.core.search import RunConfig, Search
+from mpm_ros.core.strategies import STRATEGIES
 
 
 def main(argv: Sequence[str] | None = None) -> None:

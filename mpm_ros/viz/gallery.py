@@ -39,7 +39,7 @@ import pinocchio as pin
 
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureProblem
-from mpm_ros.core.strategies import RunResult
+from mpm_ros.core.search import RunResult
 from mpm_ros.core.types import BASE_NQ, BASE_ORIENTATION, BASE_POSITION, FloatArray
 
 # Drawing items in order: polygons (screen), face colours, edge colours, edge widths.

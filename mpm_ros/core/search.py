@@ -1,0 +1,385 @@
+"""The anytime search loop of Algorithm 1, under a wall-clock budget.
+
+    centre, local maximum ← strategy.centre()            (Max-σ-Min: maximize from x₀)
+    until the budget, the solve limit or the posture limit:
+        x_s ← start i of the strategy                    (:mod:`mpm_ros.core.strategies`)
+        x* ← minimize from x_s, check it, keep it if it is a new distinct minimum
+
+The calling process solves start indices 0, W, 2W, ... while the ``W − 1`` worker processes of
+a :class:`~mpm_ros.core.workers.WorkerPool` solve the others and report back.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+import math
+import os
+import pickle
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from mpm_ros.core.errors import ConfigError, choices_message
+from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
+from mpm_ros.core.sqp import SqpResult, SqpSettings, SqpSolver
+from mpm_ros.core.strategies import (
+    STRATEGIES,
+    LocalSolve,
+    SearchProblem,
+    Starts,
+    local_solve,
+    strategy_named,
+)
+from mpm_ros.core.types import FloatArray
+from mpm_ros.core.workers import ProblemCache, ProblemSpec, Task, WorkerPool, start_indices
+
+MAX_BUDGET_S = 3600.0
+# Worker solves in flight when the run ends stop at their next SQP iteration: this long to
+# collect them.
+GRACE_S = 0.5
+# Statuses of a local solve that produced no usable point (counted as dropped).
+DROPPED_STATUSES = ('nonfinite', 'qp_failure')
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One run of a strategy.
+
+    Attributes:
+        strategy: 'mpm', 'nominal' or 'uniform'.
+        budget_s: wall-clock budget of the whole run (maximization included), seconds.
+        max_postures: stop once this many distinct feasible minima are found (None: no cap).
+        sigma: perturbation standard deviation in compared-coordinate units (radians); None
+            uses the strategy's default (``default_sigma_deg`` of its strategy object).
+        seed: seed of the start sequence; None draws one (reported in the result).
+        workers: processes solving (the caller counts as one); None uses every core.
+        max_solves: stop after this many local solves (None: no cap).
+        distinct_threshold: distinctness threshold of :mod:`mpm_ros.core.minima`, radians.
+        maximization_share: the maximization gets at most this share of the budget.
+        sqp: SQP tuning.
+
+    """
+
+    strategy: str = 'mpm'
+    budget_s: float = 3.0
+    max_postures: int | None = None
+    sigma: float | None = None
+    seed: int | None = None
+    workers: int | None = 1
+    max_solves: int | None = None
+    distinct_threshold: float = DEFAULT_DISTINCT_THRESHOLD
+    maximization_share: float = 0.5
+    sqp: SqpSettings = field(default_factory=SqpSettings)
+
+    def __post_init__(self) -> None:
+        """Refuse impossible budgets and unknown strategies with a reason."""
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(choices_message('strategy', self.strategy, STRATEGIES))
+        if not (isinstance(self.budget_s, (int, float)) and math.isfinite(self.budget_s)
+                and 0.0 < self.budget_s <= MAX_BUDGET_S):
+            raise ConfigError(
+                f'budget must be a finite number of seconds in (0, {MAX_BUDGET_S:g}], '
+                f'got {self.budget_s!r}')
+        if self.max_postures is not None and self.max_postures < 1:
+            raise ConfigError(f'max_postures must be >= 1, got {self.max_postures}')
+        if self.max_solves is not None and self.max_solves < 1:
+            raise ConfigError(f'max_solves must be >= 1, got {self.max_solves}')
+        if self.sigma is not None and not (math.isfinite(self.sigma) and 0.0 < self.sigma < 10):
+            raise ConfigError(f'sigma must be in (0, 10) rad, got {self.sigma!r}')
+        if self.workers is not None and self.workers < 1:
+            raise ConfigError(f'workers must be >= 1, got {self.workers}')
+        if not 0.0 < self.maximization_share <= 1.0:
+            raise ConfigError('maximization_share must be in (0, 1]')
+        if not (math.isfinite(self.distinct_threshold) and self.distinct_threshold > 0):
+            raise ConfigError('distinct_threshold must be > 0')
+
+    @property
+    def effective_sigma(self) -> float:
+        """σ in radians."""
+        if self.sigma is not None:
+            return self.sigma
+        return math.radians(strategy_named(self.strategy).default_sigma_deg)
+
+    @property
+    def effective_workers(self) -> int:
+        """Worker count, None resolved to the machine's cores."""
+        return self.workers if self.workers is not None else max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class RunStats:
+    """Counts and times of a run (seconds from the call)."""
+
+    local_solves: int
+    converged: int
+    feasible: int
+    distinct: int
+    isolated: int
+    elapsed_s: float
+    time_to_first_s: float | None
+    maximization_s: float | None
+    dropped: int
+    worker_failures: int
+    workers: int
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Outcome of a run: distinct feasible minima sorted by cost, and what it took."""
+
+    strategy: str
+    seed: int
+    sigma: float
+    minima: tuple[Minimum, ...]
+    nominal_x: FloatArray
+    local_maximum: SqpResult | None
+    stats: RunStats
+    stop_reason: str
+    warnings: tuple[str, ...]
+
+
+ProgressCallback = Callable[[LocalSolve, tuple[Minimum, ...], bool], None]
+
+
+@dataclass
+class Tally:
+    """The counts of a run so far (every process's solves)."""
+
+    solves: int = 0
+    converged: int = 0
+    feasible: int = 0
+    dropped: int = 0
+    worker_failures: int = 0
+    first_feasible_s: float | None = None
+
+    def count(self, solve: LocalSolve) -> bool:
+        """Count ``solve``; True when it is a feasible minimum (with its flat directions)."""
+        self.solves += 1
+        self.converged += int(solve.converged)
+        if solve.status in DROPPED_STATUSES:
+            self.dropped += 1
+        if not solve.feasible or solve.flat_directions is None:
+            return False
+        self.feasible += 1
+        if self.first_feasible_s is None:
+            self.first_feasible_s = solve.finished_at_s
+        return True
+
+
+@dataclass
+class _Run:
+    """One run in progress: the distinct minima, the tally, and the workers still solving."""
+
+    problem: SearchProblem
+    minima: MinimaSet
+    on_solve: ProgressCallback | None
+    warnings: list[str]
+    pool: WorkerPool | None = None
+    request_id: int = 0
+    pending: set[Any] = field(default_factory=set)
+    tally: Tally = field(default_factory=Tally)
+
+    def record(self, solve: LocalSolve) -> None:
+        """Count a solve, keep its minimum if it is feasible, tell the callback."""
+        if not self.tally.count(solve):
+            return
+        assert solve.flat_directions is not None
+        is_new = self.minima.add(Minimum(
+            x=solve.x, coordinates=self.problem.coordinates(solve.x), cost=solve.cost,
+            flat_directions=solve.flat_directions, solve_index=solve.index))
+        if self.on_solve is not None:
+            self.on_solve(solve, self.minima.sorted(), is_new)
+
+    def solve_own(self, solver: SqpSolver, starts: Starts, index: int, deadline: float,
+                  t0: float, should_stop: Callable[[], bool]) -> None:
+        """Solve start ``index`` in this process; a start that raises is dropped and counted."""
+        try:
+            solve = local_solve(self.problem, solver, starts, index, deadline, t0, should_stop)
+        except Exception as exc:  # noqa: BLE001 - a failing start is dropped and counted
+            self.tally.dropped += 1
+            self.warnings.append(f'start {index} dropped: {type(exc).__name__}: {exc}')
+            self.tally.solves += 1
+            return
+        self.record(solve)
+        if self.pool is not None:
+            self.drain(0.0)
+
+    def drain(self, block_s: float) -> None:
+        """Take the workers' messages (waiting up to ``block_s``); notice dead workers."""
+        assert self.pool is not None
+        for rid, kind, payload in self.pool.poll(block_s):
+            if rid != self.request_id:
+                continue
+            if kind == 'solve':
+                self.record(payload)
+            elif kind == 'error':
+                self.tally.dropped += 1
+            elif kind == 'done':
+                self.pending.difference_update([p for p in self.pending if p.pid == payload])
+        for process in list(self.pending):
+            if not process.is_alive():
+                self.pending.discard(process)
+                self.tally.worker_failures += 1
+
+    def wait_for_workers(self, deadline: float, should_stop: Callable[[], bool]) -> None:
+        """Collect the workers' last solves until they are done, the deadline or a cancel."""
+        while self.pool is not None and self.pending and time.monotonic() < deadline \
+                and not should_stop():
+            self.drain(0.05)
+
+    def stop_workers(self) -> None:
+        """Stop the workers' solves and collect those in flight, briefly."""
+        if self.pool is None:
+            return
+        self.pool.stop.set()
+        grace_end = time.monotonic() + GRACE_S
+        while self.pending and time.monotonic() < grace_end:
+            self.drain(0.02)
+        self.tally.worker_failures += sum(1 for p in self.pending if not p.is_alive())
+
+    def end_reason(self, deadline: float, max_postures: int | None,
+                   should_stop: Callable[[], bool]) -> str | None:
+        """Why the run must end now (``cancelled``, ``budget``, ``max_postures``), or None."""
+        if should_stop():
+            return 'cancelled'
+        if time.monotonic() >= deadline:
+            return 'budget'
+        if max_postures is not None and len(self.minima) >= max_postures:
+            return 'max_postures'
+        return None
+
+
+def _picklable(obj: object) -> bool:
+    try:
+        pickle.dumps(obj)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return False
+    return True
+
+
+class Search:
+    """Runs strategies on problems built from specs; owns the worker pool and a problem cache.
+
+    Not thread-safe: one run at a time (the ROS node refuses concurrent requests as busy).
+    """
+
+    def __init__(self) -> None:
+        """No processes are started until a run asks for more than one worker."""
+        self._pool: WorkerPool | None = None
+        self._problems = ProblemCache()
+
+    @property
+    def pool(self) -> WorkerPool:
+        """The worker pool (created on first use)."""
+        if self._pool is None:
+            self._pool = WorkerPool()
+        return self._pool
+
+    def warm(self, workers: int) -> None:
+        """Start the worker processes a run with ``workers`` will use (the caller is one)."""
+        if workers > 1:
+            self.pool.ensure(workers - 1)
+
+    def close(self) -> None:
+        """Stop the worker processes."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def problem(self, spec: ProblemSpec) -> tuple[Any, SqpSolver]:
+        """Build (or reuse) the problem of a spec and its solver."""
+        return self._problems.get(spec)
+
+    def run(self, spec: ProblemSpec, config: RunConfig,
+            on_solve: ProgressCallback | None = None,
+            cancel: threading.Event | None = None) -> RunResult:
+        """Run ``config.strategy`` on the problem of ``spec``.
+
+        Args:
+            spec: how to build the problem (e.g. :class:`mpm_ros.core.problem.PostureSpec`).
+            config: strategy, budget and limits.
+            on_solve: called after every local solve with (solve, distinct minima sorted by
+                cost, whether this solve found a new distinct minimum).
+            cancel: set it to end the run early; the run returns what it found.
+
+        Raises:
+            MpmError: when the spec cannot be built (bad URDF, nominal in collision, ...).
+
+        """
+        t0 = time.monotonic()
+        deadline = t0 + config.budget_s
+        problem, solver = self.problem(spec)
+        solver.settings = config.sqp
+        seed = config.seed if config.seed is not None else \
+            int(np.random.default_rng().integers(2 ** 62))
+        run = _Run(problem, MinimaSet(config.distinct_threshold, problem.cost_resolution),
+                   on_solve, warnings=list(problem.warnings))
+        workers = config.effective_workers
+        if workers > 1 and not _picklable(spec):
+            run.warnings.append('the problem cannot be pickled (a lambda or local function?); '
+                                'running with one worker')
+            workers = 1
+
+        def should_stop() -> bool:
+            return cancel is not None and cancel.is_set()
+
+        if workers > 1:
+            run.pool = self.pool
+            run.pool.ensure(workers - 1)
+            run.request_id = run.pool.new_request()
+
+        strategy = strategy_named(config.strategy)
+        centre, local_maximum = strategy.centre(
+            problem, solver, t0 + config.maximization_share * config.budget_s, should_stop)
+        maximization_s = time.monotonic() - t0 if local_maximum is not None else None
+        starts = Starts(strategy, centre, config.effective_sigma, seed)
+        if run.pool is not None:
+            # The caller is slot 0 of ``workers`` interleaved start sequences.
+            task = Task(request_id=run.request_id, spec=spec, starts=starts, deadline=deadline,
+                        t0=t0, max_solves=config.max_solves, sqp=config.sqp, stride=workers)
+            run.pending = set(run.pool.submit(task, workers - 1))
+        own_indices = start_indices(0, workers, config.max_solves)
+        while (stop_reason := run.end_reason(deadline, config.max_postures, should_stop)) \
+                is None:
+            index = next(own_indices, None)
+            if index is None:
+                stop_reason = 'max_solves'
+                run.wait_for_workers(deadline, should_stop)
+                break
+            run.solve_own(solver, starts, index, deadline, t0, should_stop)
+        run.stop_workers()
+        return _result(config.strategy, seed, starts.sigma, run, problem, local_maximum,
+                       time.monotonic() - t0, maximization_s, workers, stop_reason)
+
+
+def _result(strategy: str, seed: int, sigma: float, run: _Run, problem: SearchProblem,
+            local_maximum: SqpResult | None, elapsed_s: float, maximization_s: float | None,
+            workers: int, stop_reason: str) -> RunResult:
+    minima = run.minima.sorted()
+    tally = run.tally
+    stats = RunStats(
+        local_solves=tally.solves, converged=tally.converged, feasible=tally.feasible,
+        distinct=len(minima), isolated=sum(1 for m in minima if m.isolated),
+        elapsed_s=elapsed_s, time_to_first_s=tally.first_feasible_s,
+        maximization_s=maximization_s, dropped=tally.dropped,
+        worker_failures=tally.worker_failures, workers=workers)
+    return RunResult(strategy=strategy, seed=seed, sigma=sigma, minima=minima,
+                     nominal_x=problem.nominal_x, local_maximum=local_maximum, stats=stats,
+                     stop_reason=stop_reason, warnings=tuple(run.warnings))
+
+
+def run_search(spec: ProblemSpec, config: RunConfig, on_solve: ProgressCallback | None = None,
+               cancel: threading.Event | None = None) -> RunResult:
+    """One-shot :meth:`Search.run` (worker processes are stopped afterwards)."""
+    search = Search()
+    try:
+        return search.run(spec, config, on_solve=on_solve, cancel=cancel)
+    finally:
+        search.close()
+
+
+__all__ = ['MAX_BUDGET_S', 'ProgressCallback', 'RunConfig', 'RunResult', 'RunStats', 'Search',
+           'Tally', 'run_search']

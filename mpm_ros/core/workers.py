@@ -1,0 +1,239 @@
+"""Worker processes of the search: the pool, its queues and sentinels, each one's start indices.
+
+``workers`` processes share the work of a run: the calling process solves too, and
+``workers − 1`` worker processes (spawned once and reused by a :class:`WorkerPool`) each take
+every W-th start index (process k solves k, k + W, k + 2W, ..., :func:`start_indices`), so no
+lock is shared that a killed worker could leave held; each worker reports through its own queue
+for the same reason. The GIL would serialize threads, hence processes.
+
+Messages from a worker are ``(request_id, kind, payload)``: ``('solve', LocalSolve)``,
+``('error', text)`` for a start that raised, and ``('done', pid)`` once its indices are spent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+import multiprocessing as mp
+import os
+import pickle
+import queue
+import signal
+import time
+from typing import Any, Protocol
+
+from mpm_ros.core.sqp import SqpSettings, SqpSolver
+from mpm_ros.core.strategies import Starts, local_solve
+
+PARENT_POLL_S = 0.5
+CACHED_PROBLEMS = 4
+
+
+class ProblemSpec(Protocol):
+    """A picklable recipe for a problem (built once per process)."""
+
+    def build(self) -> Any:
+        """Return the SearchProblem."""
+
+
+class ProblemCache:
+    """The problems a process built from specs, each with its solver (a few at most)."""
+
+    def __init__(self, size: int = CACHED_PROBLEMS) -> None:
+        """Keep at most ``size`` problems; the cache is emptied when it is full."""
+        self.size = size
+        self._items: dict[Any, tuple[Any, SqpSolver]] = {}
+
+    def get(self, spec: ProblemSpec) -> tuple[Any, SqpSolver]:
+        """The problem of ``spec`` and its solver, built on first use."""
+        try:
+            cached = self._items.get(spec)
+        except TypeError:  # an unhashable spec is simply not cached
+            cached = None
+        if cached is None:
+            problem = spec.build()
+            cached = (problem, SqpSolver(problem))
+            try:
+                if len(self._items) >= self.size:
+                    self._items.clear()
+                self._items[spec] = cached
+            except TypeError:
+                pass
+        return cached
+
+
+def start_indices(slot: int, stride: int, max_solves: int | None) -> Iterator[int]:
+    """The start indices of process ``slot`` of ``stride``: slot, slot + stride, ... < max."""
+    index = slot
+    while max_solves is None or index < max_solves:
+        yield index
+        index += stride
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a worker solves for one request: its slot's starts until the deadline."""
+
+    request_id: int
+    spec: Any
+    starts: Starts
+    deadline: float
+    t0: float
+    max_solves: int | None
+    sqp: SqpSettings
+    slot: int = 0
+    stride: int = 1
+
+    def indices(self) -> Iterator[int]:
+        """This process's start indices: slot, slot + stride, ... below ``max_solves``."""
+        return start_indices(self.slot, self.stride, self.max_solves)
+
+
+def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
+    """Worker process loop: build (and cache) the problem, claim starts, report solves.
+
+    A worker ignores SIGINT (a terminal's Ctrl-C goes to the whole process group; the parent
+    stops its workers itself) and exits on its own when its parent dies, even by SIGKILL.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The parent's sentinel (a pipe end only the parent holds) closes the moment it dies, even
+    # by SIGKILL and before it is reaped; the parent pid alone would not tell a zombie apart.
+    parent = mp.parent_process()
+
+    def orphaned() -> bool:
+        if parent is None or parent.is_alive():
+            return False
+        # Nobody reads the results any more: exiting must not wait to flush them into a pipe
+        # that may be full.
+        results.cancel_join_thread()
+        return True
+
+    def should_stop() -> bool:
+        return bool(stop.is_set()) or orphaned()
+
+    cache = ProblemCache()
+    while True:
+        try:
+            task = tasks.get(timeout=PARENT_POLL_S)
+        except queue.Empty:
+            if orphaned():
+                return
+            continue
+        if task is None or orphaned():
+            return
+        try:
+            problem, solver = cache.get(task.spec)
+            solver.settings = task.sqp
+            for index in task.indices():
+                if should_stop() or time.monotonic() >= task.deadline:
+                    break
+                try:
+                    solve = local_solve(problem, solver, task.starts, index, task.deadline,
+                                        task.t0, should_stop)
+                except Exception as exc:  # noqa: BLE001 - one bad start must not end the run
+                    results.put((task.request_id, 'error', f'{type(exc).__name__}: {exc}'))
+                    continue
+                results.put((task.request_id, 'solve', solve))
+        except Exception as exc:  # noqa: BLE001 - report and keep serving
+            results.put((task.request_id, 'error', f'{type(exc).__name__}: {exc}'))
+        results.put((task.request_id, 'done', os.getpid()))
+
+
+@dataclass
+class _Worker:
+    process: Any
+    tasks: Any
+    results: Any
+
+
+class WorkerPool:
+    """Spawned worker processes, reused across runs; dead workers are replaced on demand."""
+
+    def __init__(self) -> None:
+        """Create the stop event; processes start lazily in :meth:`ensure`."""
+        self._ctx = mp.get_context('spawn')
+        self.stop = self._ctx.Event()
+        self._workers: list[_Worker] = []
+        self._next_request = 0
+
+    def ensure(self, count: int) -> None:
+        """Have ``count`` live workers (replacing dead ones, whose queues are discarded)."""
+        alive = []
+        for worker in self._workers:
+            if worker.process.is_alive():
+                alive.append(worker)
+            else:
+                worker.process.join(timeout=0)
+                for channel in (worker.tasks, worker.results):
+                    channel.cancel_join_thread()
+                    channel.close()
+        self._workers = alive
+        while len(self._workers) < count:
+            tasks, results = self._ctx.Queue(), self._ctx.Queue()
+            process = self._ctx.Process(target=_worker_main, args=(tasks, results, self.stop),
+                                        daemon=True, name='mpm-worker')
+            process.start()
+            self._workers.append(_Worker(process, tasks, results))
+
+    @property
+    def processes(self) -> list[Any]:
+        """The worker processes (for tests and fault injection)."""
+        return [w.process for w in self._workers]
+
+    def new_request(self) -> int:
+        """A fresh request id (results of earlier requests are then ignored)."""
+        self._next_request += 1
+        self.stop.clear()
+        return self._next_request
+
+    def submit(self, task: Task, count: int) -> list[Any]:
+        """Send the task to ``count`` workers as slots 1..count; returns those processes."""
+        used = self._workers[:count]
+        for slot, worker in enumerate(used, start=1):
+            worker.tasks.put(replace(task, slot=slot))
+        return [w.process for w in used]
+
+    def poll(self, timeout: float) -> list[tuple[Any, ...]]:
+        """Messages from every worker, waiting up to ``timeout`` s for the first one."""
+        end = time.monotonic() + timeout
+        while True:
+            messages = []
+            for worker in self._workers:
+                try:
+                    while True:
+                        messages.append(worker.results.get_nowait())
+                except queue.Empty:
+                    pass
+                except (EOFError, OSError, ValueError, pickle.UnpicklingError):
+                    # A worker killed mid-write leaves a torn message: its queue is dead.
+                    pass
+            if messages or time.monotonic() >= end:
+                return messages
+            time.sleep(min(0.005, max(0.0, end - time.monotonic())))
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Stop every worker: ask, then terminate, then kill; no orphans left."""
+        self.stop.set()
+        for worker in self._workers:
+            try:
+                worker.tasks.put_nowait(None)
+            except (ValueError, OSError, queue.Full):
+                pass
+        end = time.monotonic() + timeout
+        for worker in self._workers:
+            process = worker.process
+            process.join(timeout=max(0.0, end - time.monotonic()))
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=0.5)
+            if process.is_alive():
+                process.kill()
+                process.join(timeout=0.5)
+        for worker in self._workers:
+            for channel in (worker.tasks, worker.results):
+                channel.cancel_join_thread()
+                channel.close()
+        self._workers = []
+
+
+__all__ = ['ProblemCache', 'ProblemSpec', 'Task', 'WorkerPool', 'start_indices']
