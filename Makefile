@@ -20,7 +20,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check mpm_ros test urdf setup.py
 
 typecheck: $(STAMP)
-	$(BIN)/mypy mpm_ros --exclude 'mpm_ros/ros/'
+	$(BIN)/mypy mpm_ros
 
 pytest: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -14,8 +14,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.core.errors import InvalidInputError, RobotModelError
+from mpm_ros.core.errors import ConfigError, InvalidInputError, RobotModelError
 from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.options import OPTIONS
 from mpm_ros.core.problem import Posture, PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.ros.conversions import (
@@ -31,6 +32,7 @@ from mpm_ros.ros.conversions import (
     posture_to_joint_state,
     postures_to_pose_array,
     postures_to_trajectory,
+    request_spec,
     to_json,
 )
 
@@ -421,3 +423,24 @@ def testgeometry_markers_of_other_shapes():
     cone = geometry_marker(coal.Cone(0.1, 0.4), place)
     assert cone.type == Marker.CUBE and cone.scale.z == pytest.approx(0.4)
     assert (cone.pose.position.x, cone.pose.position.z) == pytest.approx((1.0, 3.0))
+
+
+def test_request_spec_is_the_same_problem_whatever_the_arrival_order():
+    options = {o.name: o.default for o in OPTIONS}
+    options.update(use_robot_description=False, collision_margin=0.02)
+    shelf = Obstacle('demo/1', 'box', (0.3, 0.8, 0.1), (0.45, 0.0, 0.8))
+    ball = Obstacle('demo/0', 'sphere', (0.1,), (0.5, 0.5, 0.3))
+    spec, names = request_spec(options, {'b': 0.2, 'zz': 1.0, 'a': 0.1},
+                               {('demo', 1): shelf, ('demo', 0): ball}, '<robot/>', NAMES)
+    assert names == ['demo/0', 'demo/1'] and spec.obstacles == (ball, shelf)
+    assert spec.nominal_joints == (('a', 0.1), ('b', 0.2))  # 'zz' is not a joint of the robot
+    assert spec.urdf_xml is None and spec.urdf_path is None
+    assert spec.settings.collision_margin == 0.02
+    again, _ = request_spec(options, {'a': 0.1, 'b': 0.2}, {('demo', 0): ball,
+                                                             ('demo', 1): shelf}, None, NAMES)
+    assert again == spec and hash(again) == hash(spec)
+    described, _ = request_spec(dict(options, use_robot_description=True), {}, {}, '<robot/>',
+                                NAMES)
+    assert described.urdf_xml == '<robot/>'
+    with pytest.raises(ConfigError, match='com_margin'):
+        request_spec(dict(options, com_margin=2.0), {}, {}, None, NAMES)

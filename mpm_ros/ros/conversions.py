@@ -37,7 +37,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.errors import InvalidInputError, MpmError, RobotModelError
 from mpm_ros.core.obstacles import Obstacle
-from mpm_ros.core.problem import Posture
+from mpm_ros.core.options import problem_settings
+from mpm_ros.core.problem import Posture, PostureSpec
 from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
 from mpm_ros.core.search import RunResult
 from mpm_ros.core.types import FloatArray
@@ -345,6 +346,38 @@ def check_robot_description(text: str, max_bytes: int = MAX_ROBOT_DESCRIPTION_BY
                 f'{reason}')
 
 
+# -- the inputs of a request -> the problem ---------------------------------------------------
+
+
+def request_spec(options: Mapping[str, Any], nominal: Mapping[str, float],
+                 obstacles: Mapping[ObstacleKey, Obstacle], robot_description: str | None,
+                 joint_names: Sequence[str]) -> tuple[PostureSpec, list[str]]:
+    """The problem of a request, and the names of its obstacles in the problem's order.
+
+    Args:
+        options: option values by name (:mod:`mpm_ros.core.options`, unset: None), with the
+            node's ``use_robot_description``.
+        nominal: the joint values received, by name; those the robot does not have are left
+            out (a message may name joints of another robot).
+        obstacles: the obstacles received, by (ns, id); sorted by key, so the same inputs give
+            the same problem whatever order they arrived in.
+        robot_description: the URDF received, used with ``use_robot_description``.
+        joint_names: the robot's actuated joints.
+
+    Raises:
+        ConfigError: a setting out of range.
+
+    """
+    known = set(joint_names)
+    keys = sorted(obstacles)
+    spec = PostureSpec(
+        config_path=options['robot_config'], urdf_path=options['urdf_path'],
+        urdf_xml=robot_description if options['use_robot_description'] else None,
+        nominal_joints=tuple(sorted((k, v) for k, v in nominal.items() if k in known)),
+        obstacles=tuple(obstacles[k] for k in keys), settings=problem_settings(options))
+    return spec, [obstacle_name(k) for k in keys]
+
+
 # -- results -> messages ---------------------------------------------------------------------
 
 
@@ -587,5 +620,5 @@ __all__ = [
     'check_robot_description', 'cost_color', 'deserialize_bounded', 'geometry_marker',
     'nominal_from_joint_state', 'obstacle_from_marker', 'obstacle_name', 'posture_marker_ns',
     'posture_markers', 'posture_to_joint_state', 'postures_to_pose_array',
-    'postures_to_trajectory', 'run_summary', 'to_json',
+    'postures_to_trajectory', 'request_spec', 'run_summary', 'to_json',
 ]

@@ -17,11 +17,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 import math
-from multiprocessing import resource_tracker
-import os
-import signal
 import sys
 import threading
 import time
@@ -53,10 +49,11 @@ from visualization_msgs.msg import MarkerArray
 from mpm_ros.core.errors import InvalidInputError, MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
-from mpm_ros.core.problem import COST_MODES, Posture, PostureProblem, PostureSpec, ProblemSettings
-from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
-from mpm_ros.core.search import MAX_BUDGET_S, RunConfig, RunResult, Search
-from mpm_ros.core.strategies import STRATEGIES, LocalSolve
+from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_settings, run_config
+from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec
+from mpm_ros.core.robot import RobotModel, load_robot_config
+from mpm_ros.core.search import RunResult, Search
+from mpm_ros.core.strategies import LocalSolve
 from mpm_ros.ros.conversions import (
     MAX_JOINT_STATE_BYTES,
     MAX_MARKER_ARRAY_BYTES,
@@ -68,20 +65,19 @@ from mpm_ros.ros.conversions import (
     check_robot_description,
     deserialize_bounded,
     nominal_from_joint_state,
-    obstacle_name,
     posture_markers,
     posture_to_joint_state,
     postures_to_pose_array,
     postures_to_trajectory,
+    request_spec,
     run_summary,
     to_json,
 )
+from mpm_ros.ros.sigint import take_sigint
 
 NODE_NAME = 'posture_suggester'
+MODULE = 'mpm_ros.ros.node'  # how the SIGINT set-up re-executes it: python -m MODULE
 EXECUTOR_THREADS = 4  # a running request, a busy answer, the subscriptions, cancel
-MAX_TIME_BUDGET_S = min(600.0, MAX_BUDGET_S)
-MIN_TIME_BUDGET_S = 0.1
-MAX_WORKERS = 64
 MAX_STRING_PARAMETER = 4096
 INPUT_WARNINGS_KEPT = 20
 # Anytime republishing recomputes the whole message; at most this often keeps a long request
@@ -91,7 +87,6 @@ REPUBLISH_INTERVAL_S = 0.2
 MARKER_REPUBLISH_INTERVAL_S = 1.0
 SHUTDOWN_WAIT_S = 0.8
 SPIN_PERIOD_S = 0.1
-MALLOC_ARENAS = 2
 INPUT_TOPICS = ('nominal_joint_states', 'obstacles', 'robot_description')
 
 RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -107,86 +102,40 @@ OBSTACLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 ROBOT_DESCRIPTION_QOS = RESULT_QOS
 
 
-@dataclass(frozen=True)
-class _Declared:
-    """One parameter: default value, description, and range or choices."""
-
-    default: Any
-    description: str
-    choices: tuple[str, ...] = ()
-    low: float | None = None
-    high: float | None = None
-    read_only: bool = False
-
-
-PARAMETERS: dict[str, _Declared] = {
-    'use_robot_description': _Declared(
-        False, 'Take the URDF from the robot_description topic instead of urdf_path (set at '
-        'start-up only).', read_only=True),
-    'robot_config': _Declared(
-        str(default_config_path()), 'Robot config (TOML: feet, soles, nominal posture, skipped '
-        'collision pairs); default: the shipped WAREC-1.'),
-    'urdf_path': _Declared('', "URDF file overriding the robot config's; empty: the config's."),
-    'world_frame': _Declared(
-        'world', 'Frame of the obstacles and of the published poses; markers in any other '
-        'non-empty frame are refused.'),
-    'time_budget': _Declared(2.0, 'Wall-clock budget of one ~/suggest_postures request, s.',
-                             low=MIN_TIME_BUDGET_S, high=MAX_TIME_BUDGET_S),
-    'strategy': _Declared('mpm', 'Search strategy.', choices=STRATEGIES),
-    'sigma_deg': _Declared(0.0, 'Perturbation standard deviation, degrees; 0: the strategy '
-                           'default (5 for mpm, 20 for nominal).', low=0.0, high=90.0),
-    'max_postures': _Declared(0, 'Stop a request after this many distinct postures; 0: no cap.',
-                              low=0, high=10000),
-    'seed': _Declared(-1, 'Seed of the start sequence; -1: a fresh one per request.',
-                      low=-1, high=2 ** 31 - 1),
-    'workers': _Declared(1, 'Processes solving (the node included); 0: every core.',
-                         low=0, high=MAX_WORKERS),
-    'cost': _Declared('contact', 'contact: feet wrenches chosen to minimize torques; '
-                      'gravity: generalized gravity only.', choices=COST_MODES),
-    'collision_margin': _Declared(0.01, 'Distance kept from obstacles and between links, m.',
-                                  low=0.0, high=0.5),
-    'com_margin': _Declared(0.02, 'Distance the COM projection keeps inside the support '
-                            'polygon, m.', low=0.0, high=0.5),
-    'self_collision': _Declared(True, 'Check robot-robot collision pairs.'),
-    'marker_spacing': _Declared(
-        POSTURE_MARKER_SPACING_M, 'Distance along world y between the ghost robots of '
-        '~/posture_markers, m; 0 overlays them at their own poses.', low=0.0, high=20.0),
-    'marker_postures': _Declared(
-        MAX_MARKER_POSTURES, 'Ghost robots drawn on ~/posture_markers (the cheapest first); '
-        '0: none (only the status line).', low=0, high=100),
-}
+# The node's own parameters; those of the search come from mpm_ros.core.options.
+NODE_OPTIONS: tuple[Option, ...] = (
+    Option('use_robot_description', None, bool, False,
+           'take the URDF from the robot_description topic instead of urdf_path (set at '
+           'start-up only)'),
+    Option('world_frame', None, str, 'world',
+           'frame of the obstacles and of the published poses; markers in any other non-empty '
+           'frame are refused'),
+    Option('marker_spacing', None, float, POSTURE_MARKER_SPACING_M,
+           'distance along world y between the ghost robots of ~/posture_markers (0 overlays '
+           'them at their own poses)', unit='m', low=0.0, high=20.0),
+    Option('marker_postures', None, int, MAX_MARKER_POSTURES,
+           'ghost robots drawn on ~/posture_markers, the cheapest first (0: only the status '
+           'line)', low=0, high=100),
+)
+PARAMETERS: dict[str, Option] = {o.name: o for o in NODE_OPTIONS[:1] + OPTIONS + NODE_OPTIONS[1:]
+                                 if o.node}
+READ_ONLY = ('use_robot_description',)
 
 
-def _descriptor(name: str, spec: _Declared) -> ParameterDescriptor:
-    constraints = f'one of: {", ".join(spec.choices)}' if spec.choices else ''
-    descriptor = ParameterDescriptor(name=name, description=spec.description,
+def _descriptor(option: Option) -> ParameterDescriptor:
+    constraints = f'one of: {", ".join(option.choices)}' if option.choices else ''
+    descriptor = ParameterDescriptor(name=option.name,
+                                     description=option.parameter_description(),
                                      additional_constraints=constraints,
-                                     read_only=spec.read_only)
-    if spec.low is not None and spec.high is not None:
-        if isinstance(spec.default, float):
+                                     read_only=option.name in READ_ONLY)
+    if option.low is not None and option.high is not None:
+        if isinstance(option.parameter_default, float):
             descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+                from_value=float(option.low), to_value=float(option.high), step=0.0)]
         else:
             descriptor.integer_range = [IntegerRange(
-                from_value=int(spec.low), to_value=int(spec.high), step=1)]
+                from_value=int(option.low), to_value=int(option.high), step=1)]
     return descriptor
-
-
-def run_config(values: dict[str, Any]) -> RunConfig:
-    """Build the run of a request from parameter values (ConfigError when out of range)."""
-    return RunConfig(
-        strategy=values['strategy'], budget_s=float(values['time_budget']),
-        max_postures=values['max_postures'] or None,
-        sigma=math.radians(values['sigma_deg']) if values['sigma_deg'] > 0 else None,
-        seed=values['seed'] if values['seed'] >= 0 else None,
-        workers=values['workers'] or None)
-
-
-def problem_settings(values: dict[str, Any]) -> ProblemSettings:
-    """Build the problem settings from parameter values (ConfigError when out of range)."""
-    return ProblemSettings(cost=values['cost'], collision_margin=values['collision_margin'],
-                           com_margin=values['com_margin'],
-                           self_collision=values['self_collision'])
 
 
 class _AnytimePublisher:
@@ -289,19 +238,20 @@ class PostureSuggester(Node):
         self._robot_description: str | None = None
         self._robot: RobotModel | None = None
         self._input_warnings: deque[str] = deque(maxlen=INPUT_WARNINGS_KEPT)
-        self._values: dict[str, Any] = {name: p.default for name, p in PARAMETERS.items()}
+        self._values: dict[str, Any] = {name: p.parameter_default
+                                        for name, p in PARAMETERS.items()}
         self.requests_served = 0
         self._received = dict.fromkeys(INPUT_TOPICS, 0)
 
         self._declaring = True
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.declare_parameters('', [(name, p.default, _descriptor(name, p))
+        self.declare_parameters('', [(name, p.parameter_default, _descriptor(p))
                                      for name, p in PARAMETERS.items()])
         self._declaring = False
         if not self._values['use_robot_description']:
             self._robot = self._load_robot(self._values)
 
-        workers = run_config(self._values).effective_workers
+        workers = run_config(from_parameters(self._values)).effective_workers
         # Spawn now, so the first request does not pay for interpreter start-ups.
         self._search.warm(workers)
 
@@ -370,8 +320,9 @@ class PostureSuggester(Node):
     # -- parameters -----------------------------------------------------------------------
 
     def _load_robot(self, values: dict[str, Any], urdf_xml: str | None = None) -> RobotModel:
-        spec = PostureSpec(config_path=values['robot_config'],
-                           urdf_path=values['urdf_path'] or None, urdf_xml=urdf_xml)
+        options = from_parameters(values)
+        spec = PostureSpec(config_path=options['robot_config'], urdf_path=options['urdf_path'],
+                           urdf_xml=urdf_xml)
         robot = spec.robot()
         robot.nominal_configuration()  # the config's nominal names joints of this URDF
         return robot
@@ -405,8 +356,8 @@ class PostureSuggester(Node):
         if not merged['world_frame']:
             return SetParametersResult(successful=False, reason='world_frame must not be empty')
         try:
-            run_config(merged)
-            problem_settings(merged)
+            run_config(from_parameters(merged))
+            problem_settings(from_parameters(merged))
         except MpmError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         robot = self._robot
@@ -561,15 +512,9 @@ class PostureSuggester(Node):
         if robot is None:
             return False, {'error': 'no robot model yet: waiting for a message on '
                            'robot_description', 'input_warnings': input_warnings}
-        known = set(robot.joint_names)
-        keys = sorted(obstacles)
-        spec = PostureSpec(
-            config_path=values['robot_config'], urdf_path=values['urdf_path'] or None,
-            urdf_xml=description if values['use_robot_description'] else None,
-            nominal_joints=tuple(sorted((k, v) for k, v in nominal.items() if k in known)),
-            obstacles=tuple(obstacles[k] for k in keys), settings=problem_settings(values))
-        config = run_config(values)
-        names = [obstacle_name(k) for k in keys]
+        options = from_parameters(values)
+        spec, names = request_spec(options, nominal, obstacles, description, robot.joint_names)
+        config = run_config(options)
         try:
             problem, _ = self._search.problem(spec)
         except MpmError as exc:
@@ -628,51 +573,16 @@ class PostureSuggester(Node):
                 self._run_lock.release()
 
 
-def _take_sigint() -> threading.Event:
-    """Receive SIGINT in a thread of ours rather than through a signal handler.
-
-    OSQP swaps in its own SIGINT handler for the length of every QP solve, so a Ctrl-C during a
-    request would only abort one QP and never reach rclpy. With SIGINT blocked in every thread
-    it stays pending until ``sigwait`` takes it here. Threads inherit the mask of their creator
-    but rclpy starts threads when imported, so the mask must be set before the interpreter
-    starts: the first call re-executes the node with SIGINT blocked (the mask survives exec;
-    worker processes inherit it too, and the node stops them). SIGTERM is left to rclpy. The
-    re-execution also limits glibc's malloc arenas (``MALLOC_ARENA_MAX``, unless set).
-    """
-    if signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, ()):
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        # glibc gives every thread that allocates its own heap ("arena"); the executor's
-        # threads each build problems and messages, and their arenas each keep a high-water
-        # mark of fragmented memory: with the default 8 per core the node settled about 35 MB
-        # higher over a 400-request soak. Read by glibc at start, hence set for the exec.
-        os.environ.setdefault('MALLOC_ARENA_MAX', str(MALLOC_ARENAS))
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.execv(sys.executable, [sys.executable, '-m', 'mpm_ros.ros.node', *sys.argv[1:]])
-    # Starting multiprocessing's resource tracker UNBLOCKS SIGINT in the calling thread
-    # (CPython 3.11 resource_tracker.ensure_running): start it now, then block again, so the
-    # worker pool created later does not reopen the hole.
-    resource_tracker.ensure_running()
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    requested = threading.Event()
-
-    def wait() -> None:
-        signal.sigwait({signal.SIGINT})
-        requested.set()
-
-    threading.Thread(target=wait, name='sigint', daemon=True).start()
-    return requested
-
-
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; returns the exit status.
 
     Args:
         args: command-line arguments for rclpy; None (the executable) uses ``sys.argv`` and
-            takes over SIGINT (:func:`_take_sigint`), which re-executes the process once.
+            takes over SIGINT (:func:`mpm_ros.ros.sigint.take_sigint`), which re-executes the
+            process once.
 
     """
-    stop = _take_sigint() if args is None else threading.Event()
+    stop = take_sigint(MODULE) if args is None else threading.Event()
     rclpy.init(args=args)
     node: PostureSuggester | None = None
     executor: MultiThreadedExecutor | None = None

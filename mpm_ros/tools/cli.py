@@ -19,12 +19,10 @@ from typing import TextIO
 from mpm_ros.core.errors import MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
-from mpm_ros.core.problem import COST_MODES, PostureProblem, PostureSpec, ProblemSettings
-from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import RunConfig, RunResult, Search
-from mpm_ros.core.strategies import STRATEGIES, LocalSolve
-
-DEFAULT_BUDGET_S = 3.0
+from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
+from mpm_ros.core.problem import PostureProblem, PostureSpec
+from mpm_ros.core.search import RunResult, Search
+from mpm_ros.core.strategies import LocalSolve
 
 
 def _finite_float(text: str) -> float:
@@ -37,33 +35,39 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def add_option(parser: argparse.ArgumentParser, option: Option) -> None:
+    """Add one option of :data:`mpm_ros.core.options.OPTIONS` to ``parser``."""
+    assert option.flag is not None
+    default = option.command_line_default
+    if option.kind is bool:
+        # A switch that turns a default-on check off: --no-<name>.
+        parser.add_argument(option.flag, dest=option.name, default=default,
+                            action='store_false' if default else 'store_true',
+                            help=('do not ' if default else '') + option.cli_help())
+        return
+    kind = _finite_float if option.kind is float else option.kind
+    metavar = None if option.choices else option.flag.lstrip('-').replace('-', '_').upper()
+    parser.add_argument(option.flag, dest=option.name, type=kind, default=default,
+                        choices=option.choices or None, metavar=metavar, help=option.cli_help())
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, except the True of a --no-... switch (it reads as on)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.nargs == 0 and action.default is True:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (shared with the docs)."""
     parser = argparse.ArgumentParser(
         prog='mpm-suggest', description=__doc__,
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument('--config', default=str(default_config_path()),
-                        help='robot config (TOML) beside its URDF')
-    parser.add_argument('--urdf', default=None, help="URDF file overriding the config's")
-    parser.add_argument('--strategy', choices=STRATEGIES, default='mpm')
-    parser.add_argument('--budget', type=_finite_float, default=DEFAULT_BUDGET_S,
-                        help='wall-clock budget, seconds (maximization included)')
-    parser.add_argument('--max-postures', type=int, default=None,
-                        help='stop after this many distinct feasible minima')
-    parser.add_argument('--max-solves', type=int, default=None,
-                        help='stop after this many local solves (reproducible with --seed)')
-    parser.add_argument('--sigma-deg', type=_finite_float, default=None,
-                        help='perturbation std, degrees (default: 5 for mpm, 20 for nominal)')
-    parser.add_argument('--seed', type=int, default=None, help='seed of the start sequence')
-    parser.add_argument('--workers', type=int, default=None,
-                        help='processes (the caller included); default: all cores')
-    parser.add_argument('--cost', choices=COST_MODES, default='contact',
-                        help='contact: feet wrenches chosen to minimize torques; gravity: '
-                             'generalized gravity only')
-    parser.add_argument('--collision-margin', type=_finite_float, default=0.01, help='metres')
-    parser.add_argument('--com-margin', type=_finite_float, default=0.02, help='metres')
-    parser.add_argument('--no-self-collision', action='store_true',
-                        help='do not check robot-robot pairs')
+        formatter_class=_HelpFormatter)
+    for option in OPTIONS:
+        if option.flag is not None:
+            add_option(parser, option)
     parser.add_argument('--obstacle', action='append', default=[],
                         metavar='SHAPE:x,y,z,DIMS',
                         help='box:x,y,z,sx,sy,sz | sphere:x,y,z,r | cylinder:x,y,z,r,length '
@@ -110,9 +114,9 @@ def result_json(args: argparse.Namespace, problem: PostureProblem,
     return {
         'robot': problem.robot.config.name,
         'urdf': str(problem.robot.config.urdf_path),
-        'config': str(args.config),
+        'config': str(args.robot_config),
         'strategy': result.strategy,
-        'budget_s': args.budget,
+        'budget_s': args.time_budget,
         'seed': result.seed,
         'sigma_rad': result.sigma,
         'cost_mode': problem.settings.cost,
@@ -170,20 +174,17 @@ def run(argv: Sequence[str] | None = None) -> int:
     try:
         obstacles = tuple(parse_obstacle(text, name=f'{text.partition(":")[0]}{i}')
                           for i, text in enumerate(args.obstacle))
-        settings = ProblemSettings(cost=args.cost, collision_margin=args.collision_margin,
-                                   com_margin=args.com_margin,
-                                   self_collision=not args.no_self_collision)
-        config = RunConfig(
-            strategy=args.strategy, budget_s=args.budget, max_postures=args.max_postures,
-            sigma=math.radians(args.sigma_deg) if args.sigma_deg is not None else None,
-            seed=args.seed, workers=args.workers, max_solves=args.max_solves)
-        spec = PostureSpec(config_path=str(Path(args.config).resolve()),
-                           urdf_path=str(Path(args.urdf).resolve()) if args.urdf else None,
+        values = vars(args)
+        settings = problem_settings(values)
+        config = run_config(values)
+        spec = PostureSpec(config_path=str(Path(args.robot_config).resolve()),
+                           urdf_path=str(Path(args.urdf_path).resolve()) if args.urdf_path
+                           else None,
                            obstacles=obstacles, settings=settings)
         search = Search()
         try:
             problem, _ = search.problem(spec)
-            progress = _Progress(sys.stderr, args.budget, enabled=not args.quiet)
+            progress = _Progress(sys.stderr, args.time_budget, enabled=not args.quiet)
             result = search.run(spec, config, on_solve=progress)
             progress.close()
         finally:
