@@ -10,8 +10,9 @@ import os
 from pathlib import Path
 import tempfile
 
-from domain_coordinator import domain_id
 import pytest
+
+from mpm_ros.ros.clients import private_domain
 
 _reservation = ExitStack()
 
@@ -19,8 +20,7 @@ _reservation = ExitStack()
 def pytest_configure(config: pytest.Config) -> None:
     """Reserve a ROS domain for the whole session and point logs at a writable directory."""
     # The reservation is a bound local TCP port: held until the session ends.
-    os.environ['ROS_DOMAIN_ID'] = str(_reservation.enter_context(domain_id()))
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    _reservation.enter_context(private_domain(required=True))
     os.environ.pop('ROS_STATIC_PEERS', None)
     scratch = Path(tempfile.mkdtemp(prefix='mpm_ros_test_'))
     if not os.environ.get('HOME') or not os.path.isdir(os.environ['HOME']):

@@ -27,6 +27,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.robot import default_config_path, load_robot_config
+from mpm_ros.ros import clients
 
 DISCOVERY_TIMEOUT_S = 15.0
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -39,11 +40,8 @@ NOMINAL = dict(load_robot_config(default_config_path()).nominal_joints)
 
 def wait_until(predicate: Callable[[], bool], timeout: float, what: str) -> None:
     """Poll until ``predicate()``; fail the test with ``what`` on timeout."""
-    end = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > end:
-            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
-        time.sleep(0.01)
+    if not clients.wait_until(predicate, timeout):
+        raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
 
 def wait_future(future: Future, timeout: float, what: str) -> Any:

@@ -11,6 +11,7 @@ from mpm_ros.core.errors import RobotModelError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureProblem
 from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
+from mpm_ros.core.shapes import PlacedShapes, local_box
 
 CUBE_OBJ = textwrap.dedent("""\
     v -0.1 -0.1 -0.1
@@ -143,3 +144,18 @@ def test_unknown_skip_pair_link_lists_valid_links(mesh_robot):
     config.write_text(config.read_text() + "[collision]\nskip_pairs = [['torso', 'arm']]\n")
     with pytest.raises(RobotModelError, match="unknown link in skip_pairs 'arm'; valid: .*torso"):
         RobotModel(load_robot_config(config))
+
+
+def test_placed_shapes_follow_the_configuration():
+    robot = RobotModel(load_robot_config(default_config_path()))
+    shapes = PlacedShapes(robot.model, robot.visual_model)
+    q = robot.nominal_configuration()
+    first = [(i, obj.name, placement.copy()) for i, obj, placement in shapes.at(q)]
+    assert [i for i, _, _ in first] == list(range(len(robot.visual_model.geometryObjects)))
+    q[0] += 1.0  # the whole robot one metre along x
+    for (_, _, before), (_, _, after) in zip(first, shapes.at(q)):
+        np.testing.assert_allclose(after.translation - before.translation, [1.0, 0.0, 0.0],
+                                   atol=1e-12)
+    low, high = local_box(coal.Box(0.2, 0.4, 0.6))
+    np.testing.assert_allclose(high - low, [0.2, 0.4, 0.6])
+    assert local_box(object()) is None

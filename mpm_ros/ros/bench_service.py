@@ -20,7 +20,8 @@ import sys
 import threading
 import time
 
-from mpm_ros.ros.demo_client import DISCOVERY_TIMEOUT_S, NODE, node_process, private_domain
+from mpm_ros.ros.clients import private_domain
+from mpm_ros.ros.demo_client import DISCOVERY_TIMEOUT_S, NODE, node_process
 
 
 def build_parser() -> argparse.ArgumentParser:

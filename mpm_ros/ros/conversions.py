@@ -41,6 +41,7 @@ from mpm_ros.core.options import problem_settings
 from mpm_ros.core.problem import Posture, PostureSpec
 from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
 from mpm_ros.core.search import RunResult
+from mpm_ros.core.shapes import PlacedShapes, local_box
 from mpm_ros.core.types import FloatArray
 
 MsgT = TypeVar('MsgT')
@@ -471,12 +472,10 @@ def geometry_marker(geometry: Any, placement: pin.SE3) -> Marker | None:
             half += radius
         scale = np.array([2.0 * radius, 2.0 * radius, 2.0 * half])
     else:
-        try:
-            geometry.computeLocalAABB()
-            box = geometry.aabb_local
-            low, high = np.asarray(box.min_, dtype=float), np.asarray(box.max_, dtype=float)
-        except (AttributeError, RuntimeError, TypeError):
+        box = local_box(geometry)
+        if box is None:
             return None
+        low, high = box
         marker.type = Marker.CUBE
         center = (low + high) / 2.0
         scale = high - low
@@ -516,8 +515,7 @@ def posture_markers(postures: Sequence[Posture], robot: RobotModel, frame_id: st
     header = Header(stamp=stamp, frame_id=frame_id)
     out = MarkerArray(markers=[Marker(header=header, action=Marker.DELETEALL)])
     shown = list(postures[:max(0, max_postures)])
-    model, visual = robot.model, robot.visual_model
-    data, geom_data = model.createData(), visual.createData()
+    shapes = PlacedShapes(robot.model, robot.visual_model)
     top = 0.0
     first_xy = (0.0, 0.0)
     for rank, posture in enumerate(shown, start=1):
@@ -525,13 +523,11 @@ def posture_markers(postures: Sequence[Posture], robot: RobotModel, frame_id: st
         q = np.concatenate([posture.base_position, posture.base_orientation_xyzw,
                             posture.positions]).astype(float)
         q[1] += offset
-        pin.forwardKinematics(model, data, q)
-        pin.updateGeometryPlacements(model, data, visual, geom_data)
         color = cost_color((rank - 1) / (len(shown) - 1) if len(shown) > 1 else 0.0, alpha)
         ns = posture_marker_ns(rank)
         highest = float(q[2])
-        for index, geometry_object in enumerate(visual.geometryObjects):
-            marker = geometry_marker(geometry_object.geometry, geom_data.oMg[index])
+        for index, geometry_object, placement in shapes.at(q):
+            marker = geometry_marker(geometry_object.geometry, placement)
             if marker is None:
                 continue
             marker.header = header

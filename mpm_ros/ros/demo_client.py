@@ -31,6 +31,8 @@ import threading
 import time
 from typing import Any
 
+from mpm_ros.ros.clients import private_domain, wait_until
+
 DEMO_NOMINAL = {'fl_hip_pitch': 0.5, 'fr_hip_pitch': 0.5}  # arms swung back, off the shelf
 # A shelf in front of the robot at arm height: marker demo/0, a box (metres).
 OBSTACLE_POSITION = (0.45, 0.0, 0.8)
@@ -54,20 +56,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 @contextlib.contextmanager
-def private_domain() -> Iterator[None]:
-    """Reserve a ROS domain no other program on this machine uses, on the loopback."""
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    try:
-        from domain_coordinator import domain_id
-    except ImportError:  # a plain install: keep the environment's domain
-        yield
-        return
-    with domain_id() as reserved:
-        os.environ['ROS_DOMAIN_ID'] = str(reserved)
-        yield
-
-
-@contextlib.contextmanager
 def node_process(budget: float, workers: int) -> Iterator[subprocess.Popen[bytes]]:
     """``python -m mpm_ros.ros.node`` with the demo's parameters; stopped with SIGINT on exit."""
     process = subprocess.Popen(
@@ -83,16 +71,6 @@ def node_process(budget: float, workers: int) -> Iterator[subprocess.Popen[bytes
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-
-
-def wait_until(predicate: Any, timeout: float) -> bool:
-    """Poll ``predicate`` until true or ``timeout`` seconds pass."""
-    end = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 def format_suggestions(doc: dict[str, Any], trajectory: Any, nominal: dict[str, float],

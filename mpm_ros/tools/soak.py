@@ -22,7 +22,7 @@ Exit status 0 when every request was answered and the node stopped cleanly.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 import contextlib
 from dataclasses import asdict, dataclass, field
 import json
@@ -35,6 +35,8 @@ import sys
 import threading
 import time
 from typing import Any
+
+from mpm_ros.ros.clients import private_domain, wait_until
 
 NODE_NAME = 'posture_suggester'
 DISCOVERY_TIMEOUT_S = 30.0
@@ -186,29 +188,6 @@ class Report:
             out.append(f'SIGINT: node exited in {self.shutdown_s:.2f} s with status '
                        f'{self.exit_status}, {self.children_left} child processes left')
         return out
-
-
-@contextlib.contextmanager
-def private_domain(enabled: bool) -> Iterator[None]:
-    """Reserve a ROS domain no other program on this machine uses, on the loopback."""
-    if not enabled:
-        yield
-        return
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    from domain_coordinator import domain_id
-    with domain_id() as reserved:
-        os.environ['ROS_DOMAIN_ID'] = str(reserved)
-        yield
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float) -> bool:
-    """Poll ``predicate`` until true or ``timeout`` seconds pass."""
-    end = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 class Soak:
@@ -516,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mpm-soak``."""
     args = build_parser().parse_args(argv)
-    with private_domain(not args.here):
+    with contextlib.nullcontext() if args.here else private_domain(required=True):
         report = soak(args.requests, args.budget, args.workers, args.burst, args.hostile,
                       args.vary)
     if args.json:

@@ -40,6 +40,7 @@ import pinocchio as pin
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureProblem
 from mpm_ros.core.search import RunResult
+from mpm_ros.core.shapes import PlacedShapes, local_box
 from mpm_ros.core.types import BASE_NQ, BASE_ORIENTATION, BASE_POSITION, FloatArray
 
 # Drawing items in order: polygons (screen), face colours, edge colours, edge widths.
@@ -254,9 +255,10 @@ def shape_faces(geometry: coal.CollisionGeometry, cell: float = MAX_CELL_M) -> l
         return _convex_faces(np.asarray(geometry.points(), dtype=float),
                              np.asarray(geometry.normals(), dtype=float),
                              np.asarray(geometry.offsets(), dtype=float).reshape(-1))
-    geometry.computeLocalAABB()
-    low = np.asarray(geometry.aabb_local.min_, dtype=float)
-    high = np.asarray(geometry.aabb_local.max_, dtype=float)
+    box = local_box(geometry)
+    if box is None:
+        return []
+    low, high = box
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high >= low)):
         return []
     return [_Batch(b.vertices + 0.5 * (low + high), b.normals)
@@ -402,15 +404,15 @@ class _Scene:
                  camera: _Camera) -> None:
         robot = problem.robot
         self.model = robot.model
-        self.data = self.model.createData()
-        self.geom_model = robot.visual_model
-        if not len(self.geom_model.geometryObjects):
-            self.geom_model = robot.collision_model
-        self.geom_data = pin.GeometryData(self.geom_model)
+        self.data = self.model.createData()  # for the centre of mass
+        geom_model = robot.visual_model
+        if not len(geom_model.geometryObjects):
+            geom_model = robot.collision_model
+        self.shapes = PlacedShapes(self.model, geom_model)
         self.camera = camera
-        self.meshes = [shape_faces(g.geometry) for g in self.geom_model.geometryObjects]
+        self.meshes = [shape_faces(g.geometry) for g in geom_model.geometryObjects]
         self.rgba = [np.clip(np.asarray(g.meshColor, dtype=float), 0.0, 1.0)
-                     for g in self.geom_model.geometryObjects]
+                     for g in geom_model.geometryObjects]
         # Obstacles are fixed: placed and projected once.
         self.obstacles = _Items()
         self.obstacle_bounds = np.array([np.inf, np.inf, -np.inf, -np.inf])
@@ -484,13 +486,11 @@ class _Scene:
 
     def draw(self, q: FloatArray) -> _Drawing:
         """Place the robot at ``q`` and project it with the obstacles."""
-        pin.forwardKinematics(self.model, self.data, q)
-        pin.updateGeometryPlacements(self.model, self.data, self.geom_model, self.geom_data)
         items = _Items()
         bounds = self.obstacle_bounds.copy()
         shadow: list[FloatArray] = []
-        for i, batches in enumerate(self.meshes):
-            self._add_faces(self.geom_data.oMg[i], batches, self.rgba[i], items, bounds, shadow)
+        for i, _, placement in self.shapes.at(q):
+            self._add_faces(placement, self.meshes[i], self.rgba[i], items, bounds, shadow)
         com = np.array(pin.centerOfMass(self.model, self.data, q), dtype=float)
         com[2] = 0.0
         layers = [items.sorted()]
