@@ -14,18 +14,16 @@ from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, Search
 from mpm_ros.tools.cli import run
-from mpm_ros.viz import gallery
-from mpm_ros.viz.gallery import (
-    DPI,
-    PANEL_HEIGHT_PX,
-    PANEL_WIDTH_PX,
+from mpm_ros.viz import (
     configuration,
     cost_label,
     default_columns,
+    meshing,
     render_postures,
     render_result,
-    shape_faces,
 )
+from mpm_ros.viz.grid import DPI, PANEL_HEIGHT_PX, PANEL_WIDTH_PX
+from mpm_ros.viz.meshing import shape_faces
 
 SHELF = Obstacle('shelf', 'box', (0.3, 0.8, 0.1), (0.45, 0.0, 0.8))
 SPEC = PostureSpec(str(default_config_path()), obstacles=(SHELF,))
@@ -206,7 +204,7 @@ def test_meshes_hulls_and_other_shapes_become_faces(monkeypatch):
     normals = np.concatenate([b.normals for b in hull])
     assert len(faces) == 6 and all(len(b.vertices[0]) == 4 for b in hull)
     assert np.all(np.einsum('ij,ij->i', faces, normals) > 0.09)  # outward, 0.1 m away
-    monkeypatch.setattr(gallery, 'MAX_MESH_TRIANGLES', 10)
+    monkeypatch.setattr(meshing, 'MAX_MESH_TRIANGLES', 10)
     big = shape_faces(cube_mesh())  # 12 > 10 triangles: its hull, 6 squares
     assert sum(len(b.vertices) for b in big) == 6
     capsule = shape_faces(coal.Capsule(0.1, 0.4))  # drawn as its bounding box

@@ -97,7 +97,7 @@ def format_suggestions(doc: dict[str, Any], trajectory: Any, nominal: dict[str, 
 
 def save_gallery(path: str, doc: dict[str, Any], trajectory: Any,
                  messages: dict[str, Any]) -> None:
-    """Draw the received postures with :mod:`mpm_ros.viz.gallery`, as they were sent.
+    """Draw the received postures with :mod:`mpm_ros.viz`, as they were sent.
 
     The scene is the demo's (default robot, its nominal, the shelf). Suggestions stand on their
     ``~/posture_base_poses``; the nominal and the local maximum (``JointState``: joints only)
@@ -106,7 +106,7 @@ def save_gallery(path: str, doc: dict[str, Any], trajectory: Any,
     from mpm_ros.core.obstacles import Obstacle
     from mpm_ros.core.problem import PostureSpec
     from mpm_ros.core.robot import default_config_path
-    from mpm_ros.viz.gallery import configuration, cost_label, render_postures
+    from mpm_ros.viz import configuration, cost_label, render_postures
 
     problem = PostureSpec(str(default_config_path()), nominal_joints=tuple(DEMO_NOMINAL.items()),
                           obstacles=(Obstacle('demo/0', 'box', OBSTACLE_SCALE,

@@ -193,7 +193,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(result_json(args, problem, result), indent=1))
         if args.png:
-            from mpm_ros.viz.gallery import render_result
+            from mpm_ros.viz import render_result
             render_result(problem, result, args.png)
     except MpmError as exc:
         print(f'mpm-suggest: error: {exc}', file=sys.stderr)
