@@ -16,9 +16,20 @@ install_requires = [
     'coal==3.0.3',
     'osqp==1.1.3',
     'numpy==2.4.6',
-    'matplotlib==3.11.2',
-    'dask[distributed]==2026.11.0',
 ]
+# The core, the node and mpm-suggest without --png need neither: pictures and the benchmark
+# sweep are extras (make installs both for the main job and the tests).
+extras_require = {
+    'viz': ['matplotlib==3.11.2'],
+    'bench': ['dask[distributed]==2026.11.0'],
+    'test': [
+        'pytest==9.2.0',
+        'hypothesis==6.173.2',
+        'ruff==0.17.7',
+        'mypy==2.4.1',
+        'ros-jazzy-domain-coordinator==0.12.0',
+    ],
+}
 
 setup(
     name=package_name,
@@ -31,15 +42,7 @@ setup(
     ],
     python_requires='>=3.11',
     install_requires=install_requires,
-    extras_require={
-        'test': [
-            'pytest==9.2.0',
-            'hypothesis==6.173.2',
-            'ruff==0.17.7',
-            'mypy==2.4.1',
-            'ros-jazzy-domain-coordinator==0.12.0',
-        ],
-    },
+    extras_require=extras_require,
     zip_safe=True,
     maintainer='mpm_ros developers',
     maintainer_email='mpm_ros@example.com',

@@ -1,8 +1,49 @@
 """mpm_ros: Max-sigma-Min posture suggestions for legged robots.
 
-The core (:mod:`mpm_ros.core`) imports no rclpy, so it can be used as a plain Python library;
-:mod:`mpm_ros.ros` is the ROS 2 layer, :mod:`mpm_ros.viz` the pictures, :mod:`mpm_ros.tools` the
-command-line tools.
+The layers, each a subpackage: :mod:`mpm_ros.core` (the engine, a plain Python library that
+imports no rclpy), :mod:`mpm_ros.ros` (the ROS 2 node and its message conversions),
+:mod:`mpm_ros.viz` (pictures, the ``[viz]`` extra) and :mod:`mpm_ros.tools` (the command-line
+tools). The names below are the core's public API::
+
+    from mpm_ros import PostureSpec, RunConfig, Search
 """
 
+from mpm_ros.core import (
+    STRATEGIES,
+    ConfigError,
+    FunctionSpec,
+    InfeasibleNominalError,
+    InvalidInputError,
+    Kinematics,
+    LocalSolve,
+    Minimum,
+    MpmError,
+    Obstacle,
+    Posture,
+    PostureProblem,
+    PostureSpec,
+    ProblemSettings,
+    RobotModel,
+    RobotModelError,
+    RunConfig,
+    RunResult,
+    RunStats,
+    Search,
+    SqpResult,
+    SqpSettings,
+    SqpSolver,
+    default_config_path,
+    load_robot_config,
+    parse_obstacle,
+    run_search,
+)
+
 __version__ = '0.1.0'
+
+__all__ = [
+    'STRATEGIES', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError', 'InvalidInputError',
+    'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture', 'PostureProblem',
+    'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError', 'RunConfig',
+    'RunResult', 'RunStats', 'Search', 'SqpResult', 'SqpSettings', 'SqpSolver', '__version__',
+    'default_config_path', 'load_robot_config', 'parse_obstacle', 'run_search',
+]

@@ -98,3 +98,20 @@ def test_console_script_runs_as_a_process_without_traceback():
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith('mpm-suggest: error: URDF not found')
     assert 'Traceback' not in proc.stderr
+
+
+def test_png_without_matplotlib_says_which_extra(tmp_path):
+    # A core install has no [viz] extra: --png is refused before the run, in one line.
+    script = ('import sys, importlib.abc\n'
+              'class Blocker(importlib.abc.MetaPathFinder):\n'
+              '    def find_spec(self, name, path=None, target=None):\n'
+              "        if name.split('.')[0] == 'matplotlib':\n"
+              "            raise ImportError('No module named matplotlib')\n"
+              'sys.meta_path.insert(0, Blocker())\n'
+              'from mpm_ros.tools.cli import main\n'
+              'main(sys.argv[1:])\n')
+    proc = subprocess.run([sys.executable, '-c', script, '--png', str(tmp_path / 'g.png')],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "needs matplotlib: pip install 'mpm_ros[viz]'" in proc.stderr
+    assert 'Traceback' not in proc.stderr and not (tmp_path / 'g.png').exists()

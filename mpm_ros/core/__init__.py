@@ -1,4 +1,33 @@
 """The posture engine as a plain Python library: it imports no rclpy, matplotlib or dask.
 
-Nothing here imports :mod:`mpm_ros.ros`, :mod:`mpm_ros.viz` or :mod:`mpm_ros.tools`.
+Nothing here imports :mod:`mpm_ros.ros`, :mod:`mpm_ros.viz` or :mod:`mpm_ros.tools`. The layers
+inside: ``errors`` and ``types``; the robot (``robot``, ``obstacles``, ``kinematics``,
+``shapes``); the problem (``terms/`` stacked by ``problem``; ``generic`` for any function); the
+local solver (``sqp``); the search (``strategies``, ``minima``, ``search``, ``workers``); and
+``options``, the user-facing options of the CLI and the node.
 """
+
+from mpm_ros.core.errors import (
+    ConfigError,
+    InfeasibleNominalError,
+    InvalidInputError,
+    MpmError,
+    RobotModelError,
+)
+from mpm_ros.core.generic import FunctionSpec
+from mpm_ros.core.kinematics import Kinematics
+from mpm_ros.core.minima import Minimum
+from mpm_ros.core.obstacles import Obstacle, parse_obstacle
+from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec, ProblemSettings
+from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
+from mpm_ros.core.search import RunConfig, RunResult, RunStats, Search, run_search
+from mpm_ros.core.sqp import SqpResult, SqpSettings, SqpSolver
+from mpm_ros.core.strategies import STRATEGIES, LocalSolve
+
+__all__ = [
+    'STRATEGIES', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError', 'InvalidInputError',
+    'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture', 'PostureProblem',
+    'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError', 'RunConfig',
+    'RunResult', 'RunStats', 'Search', 'SqpResult', 'SqpSettings', 'SqpSolver',
+    'default_config_path', 'load_robot_config', 'parse_obstacle', 'run_search',
+]

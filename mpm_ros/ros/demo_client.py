@@ -245,6 +245,13 @@ def run_client(top: int, png: str | None = None) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mpm-demo``."""
     args = build_parser().parse_args(argv)
+    if args.png:
+        try:
+            import mpm_ros.viz  # noqa: F401 - fail before the node runs, not after
+        except ImportError as exc:
+            print(f"mpm-demo: --png needs matplotlib: pip install 'mpm_ros[viz]' ({exc})",
+                  file=sys.stderr)
+            return 2
     if args.attach:
         return run_client(args.top, args.png)
     with private_domain(), node_process(args.budget, args.workers):

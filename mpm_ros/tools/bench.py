@@ -752,7 +752,10 @@ def preset_of(args: argparse.Namespace) -> Preset:
 @contextlib.contextmanager
 def dask_client(scheduler: str | None, n_workers: int) -> Iterator[Any]:
     """A client of ``scheduler``, or of a LocalCluster of ``n_workers`` single-thread processes."""
-    from distributed import Client, LocalCluster
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise SystemExit("mpm-bench: the sweep needs dask: pip install 'mpm_ros[bench]'") from exc
 
     if scheduler:
         client = Client(scheduler)

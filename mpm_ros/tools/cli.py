@@ -171,6 +171,13 @@ def run(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format='mpm-suggest: warning: %(message)s')
+    if args.png:
+        try:
+            from mpm_ros.viz import render_result
+        except ImportError as exc:
+            print(f"mpm-suggest: error: --png needs matplotlib: pip install 'mpm_ros[viz]' "
+                  f'({exc})', file=sys.stderr)
+            return 2
     try:
         obstacles = tuple(parse_obstacle(text, name=f'{text.partition(":")[0]}{i}')
                           for i, text in enumerate(args.obstacle))
@@ -193,7 +200,6 @@ def run(argv: Sequence[str] | None = None) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(result_json(args, problem, result), indent=1))
         if args.png:
-            from mpm_ros.viz import render_result
             render_result(problem, result, args.png)
     except MpmError as exc:
         print(f'mpm-suggest: error: {exc}', file=sys.stderr)
