@@ -15,6 +15,8 @@ install_requires = [
     'pin==4.1.0',
     'coal==3.0.3',
     'osqp==1.1.3',
+    'daqp==0.11.0',
+    'scipy==1.17.1',
     'numpy==2.4.6',
 ]
 # The core, the node and mpm-suggest without --png need neither: pictures and the benchmark

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from mpm_ros.core import sqp
+from mpm_ros.core import qp
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
@@ -37,20 +37,19 @@ def test_nonfinite_cost_drops_the_start_and_the_run_goes_on():
     assert result.minima[0].x == pytest.approx([0.0, 0.0], abs=1e-3)
 
 
-def test_osqp_failures_drop_the_start_and_the_run_goes_on(monkeypatch):
-    original = sqp._OsqpWorkspace.solve
+def test_qp_failures_drop_the_start_and_the_run_goes_on(monkeypatch):
+    original = qp.DaqpSolver.solve
     calls = {'n': 0}
 
-    def failing_every_third_solve(self, qp, warm):
+    def failing_in_bursts(self, problem):
         calls['n'] += 1
         if (calls['n'] // 10) % 3 == 0:
-            return None
-        z = original(self, qp, warm)
-        if z is not None and calls['n'] % 7 == 0:
-            z = np.full_like(z, np.nan)
-        return z
+            return qp.QpSolution('failed', np.zeros(problem.dim), np.zeros(problem.b_eq.size),
+                                 np.zeros(problem.b_in.size), np.zeros(problem.dim))
+        return original(self, problem)
 
-    monkeypatch.setattr(sqp._OsqpWorkspace, 'solve', failing_every_third_solve)
+    monkeypatch.setattr(qp.DaqpSolver, 'solve', failing_in_bursts)
+    monkeypatch.setattr(qp.OsqpSolver, 'solve', failing_in_bursts)
     spec = FunctionSpec(cost=lambda x: float((x[0] - 0.2) ** 2 + x[1] ** 2),
                         lower=(-1.0, -1.0), upper=(1.0, 1.0))
     result = run_search(spec, RunConfig(strategy='nominal', budget_s=30.0, max_solves=30,
@@ -58,6 +57,7 @@ def test_osqp_failures_drop_the_start_and_the_run_goes_on(monkeypatch):
     assert result.stats.local_solves == 30
     assert result.stats.dropped > 0
     assert result.minima and all(np.all(np.isfinite(m.x)) for m in result.minima)
+    assert result.minima[0].x == pytest.approx([0.2, 0.0], abs=1e-4)
 
 
 def test_an_exception_in_one_start_is_counted_not_raised():

@@ -1,32 +1,46 @@
-"""Posture problem: exact derivatives, constraints, feasibility checks, bad input."""
+"""Posture problem: exact derivatives, the contact-wrench QP, constraints, checks, bad input."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from scipy.optimize import minimize
 
-from mpm_ros.core.errors import InfeasibleNominalError, InvalidInputError
+from mpm_ros.core.errors import ConfigError, InfeasibleNominalError, InvalidInputError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.terms.static_torque import min_torque_wrenches
+from mpm_ros.core.terms.collisions import Pieces
 
 CONFIG = str(default_config_path())
+MODES = ['contact', 'unconstrained-wrench', 'gravity']
 
 
-@pytest.fixture(scope='module', params=['contact', 'gravity'])
+@pytest.fixture(scope='module', params=MODES)
 def problem(request):
     return PostureSpec(CONFIG, settings=ProblemSettings(cost=request.param)).build()
 
 
-def random_interior_posture(problem, seed):
-    """A random posture well inside the joint limits (so finite differences are not clipped)."""
+@pytest.fixture(scope='module')
+def contact():
+    return PostureSpec(CONFIG).build()
+
+
+@pytest.fixture(scope='module')
+def least_squares():
+    return PostureSpec(CONFIG, settings=ProblemSettings(cost='unconstrained-wrench')).build()
+
+
+def standing_posture(problem, seed, sigma=0.25):
+    """A random posture well inside the joint limits with both feet on their targets."""
     rng = np.random.default_rng(seed)
-    q = problem.perturb(problem.nominal_x, 0.25, rng)
+    q = problem.perturb(problem.nominal_x, sigma, rng)
     q[7:] = np.clip(q[7:], problem.lower + 0.05, problem.upper - 0.05)
-    q[:3] += rng.normal(0.0, 0.02, 3)
-    return q
+    projected = problem.project(q)
+    assert projected is not None
+    return projected
 
 
 def central_difference(problem, q, fun, eps=1e-6):
@@ -39,78 +53,228 @@ def central_difference(problem, q, fun, eps=1e-6):
     return np.stack(columns, axis=-1)
 
 
+def linearize(problem, q, refine=False):
+    return problem.linearize(problem.evaluate(q), refine)
+
+
 @pytest.mark.parametrize('seed', [1, 2, 3])
 def test_cost_gradient_matches_finite_differences(problem, seed):
-    q = random_interior_posture(problem, seed)
-    lin = problem.linearize(q, with_hessian=True)
+    q = standing_posture(problem, seed)
+    lin = linearize(problem, q)
     numeric = central_difference(problem, q, lambda x: problem.evaluate(x).cost)
     np.testing.assert_allclose(lin.gradient, numeric, atol=1e-6 * max(1, np.abs(numeric).max()))
     assert np.abs(lin.gradient).max() > 1e-3
 
 
+def test_contact_gradient_is_exact_with_active_contact_rows(contact):
+    # Postures where the holdable wrenches differ from least squares (rows active).
+    checked = 0
+    for seed in range(40):
+        q = standing_posture(contact, seed, sigma=0.35)
+        state = contact.evaluate(q).state.torque
+        if not (state.holdable and state.active_rows.size):
+            continue
+        lin = linearize(contact, q)
+        numeric = central_difference(contact, q, lambda x: contact.evaluate(x).cost)
+        np.testing.assert_allclose(lin.gradient, numeric,
+                                   atol=1e-5 * max(1, np.abs(numeric).max()))
+        checked += 1
+        if checked == 3:
+            break
+    assert checked == 3
+
+
 @pytest.mark.parametrize('seed', [1, 2])
 def test_foot_and_com_jacobians_match_finite_differences(problem, seed):
-    q = random_interior_posture(problem, seed)
-    lin = problem.linearize(q, with_hessian=False)
+    q = standing_posture(problem, seed)
+    lin = linearize(problem, q)
     numeric_eq = central_difference(problem, q, lambda x: problem.evaluate(x).eq)
     np.testing.assert_allclose(lin.eq_jacobian, numeric_eq, atol=1e-6)
-    n_com = len(problem.support_hull)
-    numeric_com = central_difference(problem, q, lambda x: problem.evaluate(x).ineq[:n_com])
+    n_com = problem.support.dim
+    numeric_com = central_difference(problem, q,
+                                     lambda x: problem.evaluate(x).group_values[:n_com])
     np.testing.assert_allclose(lin.ineq_jacobian[:n_com], numeric_com, atol=1e-6)
 
 
 @pytest.mark.parametrize('seed', [4, 5, 6])
-def test_distance_gradients_match_finite_differences(problem, seed):
+def test_witness_rows_are_the_distances_and_their_gradients(contact, seed):
     # Random (not symmetric) postures: distance gradients are one-sided at parallel faces.
-    q = random_interior_posture(problem, seed)
-    kin = problem.kinematics.at(q, derivatives=True)
-    pairs, _, results = problem.collisions.near_pairs(kin)
+    q = standing_posture(contact, seed)
+    lin = linearize(contact, q)
+    witness = (lin.ineq_keys >= 0) & (lin.ineq_keys % 8 == 0)
+    pairs = lin.ineq_groups[witness]
     assert pairs.size > 0
-    analytic = problem.collisions.distance_gradients(kin, pairs, results)
-    numeric = central_difference(problem, q, lambda x: problem.distances(x)[pairs], eps=1e-4)
-    np.testing.assert_allclose(analytic, numeric, atol=2e-3)
+    margin = contact.settings.collision_margin
+    np.testing.assert_allclose(lin.ineq[witness], margin - contact.distances(q)[pairs], atol=1e-9)
+    numeric = central_difference(contact, q, lambda x: margin - contact.distances(x)[pairs],
+                                 eps=1e-4)
+    np.testing.assert_allclose(lin.ineq_jacobian[witness], numeric, atol=2e-3)
 
 
-def test_contact_wrenches_balance_the_floating_base():
+def test_piece_rows_are_exact_gradients_of_their_pieces(contact):
+    # Probed pieces (and the witnesses) are smooth functions: their rows are their gradients.
+    q = standing_posture(contact, 11, sigma=0.3)
+    lin = linearize(contact, q, refine=True)
+    pieces: Pieces = lin.state.pieces
+    assert len(pieces) > 0
+
+    def piece_values(x):
+        return contact.collisions.rows(contact.kinematics.at(x, True), pieces)[0]
+
+    numeric = central_difference(contact, q, piece_values, eps=1e-6)
+    n_com = contact.support.dim
+    np.testing.assert_allclose(lin.ineq_jacobian[n_com:], numeric, atol=1e-6)
+
+
+def test_refined_rows_add_the_pieces_of_a_contact_near_its_margin():
+    # An arm resting along a leg: the refined linearization has more than one piece there.
     problem = PostureSpec(CONFIG).build()
-    q = random_interior_posture(problem, 7)
-    kin = problem.kinematics.at(q)
-    feet = problem.robot.foot_frame_ids
-    jacobians = [kin.frame_jacobians[f] for f in feet]
-    gravity = np.asarray(pin.computeGeneralizedGravity(problem.model, problem.model.createData(),
-                                                       q))
-    wrenches, _ = min_torque_wrenches(gravity, jacobians)
-    np.testing.assert_array_equal(wrenches, problem.static_torque.wrenches(kin))
-    residual = gravity - np.vstack(jacobians).T @ wrenches
-    np.testing.assert_allclose(residual[:6], 0.0, atol=1e-8)
-    # The feet carry the robot's weight (wrenches are in the feet's local frames).
-    total_vertical = sum((kin.frame_placements[f].rotation @ wrenches[6 * k:6 * k + 3])[2]
-                         for k, f in enumerate(feet))
-    assert total_vertical == pytest.approx(problem.robot.total_mass * 9.81, rel=0.05)
-    # And the torques are the minimum-norm ones: random equilibrium-preserving changes of the
-    # wrenches only increase Σ τ².
-    jb, ja = np.vstack(jacobians)[:, :6], np.vstack(jacobians)[:, 6:]
-    null = np.linalg.svd(jb.T)[2][6:].T
+    from mpm_ros.core.sqp import SqpSolver
+    result = SqpSolver(problem).solve(standing_posture(problem, 3, sigma=0.35))
+    plain, refined = linearize(problem, result.x), linearize(problem, result.x, refine=True)
+    near = problem.evaluate(result.x).group_values > -problem.settings.probe_band
+    if not np.any(near[problem.support.dim:]):
+        pytest.skip('no pair near its margin at this minimum')
+    assert refined.ineq.size > plain.ineq.size
+    # Every piece claims at least the true distance of its pair (up to GJK's tolerance).
+    value = dict(zip(refined.evaluation.group_keys, refined.evaluation.group_values))
+    for group, row in zip(refined.ineq_groups, refined.ineq):
+        assert row <= value[group] + 1e-6
+
+
+def test_lagrangian_gradient_at_the_linearized_point_matches_the_rows(contact):
+    q = standing_posture(contact, 12)
+    lin = linearize(contact, q, refine=True)
     rng = np.random.default_rng(0)
-    best = float(residual[6:] @ residual[6:])
-    for _ in range(20):
-        other = wrenches + null @ rng.normal(0, 5.0, null.shape[1])
-        tau = gravity[6:] - ja.T @ other
-        assert float(tau @ tau) >= best - 1e-6
+    nu, mu = rng.normal(size=12), rng.uniform(0, 1, lin.ineq.size)
+    expected = lin.gradient + lin.eq_jacobian.T @ nu + lin.ineq_jacobian.T @ mu
+    np.testing.assert_allclose(contact.lagrangian_gradient(q, lin, 1.0, nu, mu), expected,
+                               atol=1e-10)
+
+
+def test_projection_puts_both_feet_on_their_targets(contact):
+    rng = np.random.default_rng(5)
+    moved = contact.perturb(contact.nominal_x, 0.3, rng)
+    assert max(contact.check(moved).foot_position_errors) > 1e-3
+    projected = contact.project(moved)
+    assert np.abs(contact.evaluate(projected).eq).max() <= 1e-10
+    # The base is free: a base lifted 3 m comes back down to where the feet reach the floor.
+    lifted = contact.nominal_x
+    lifted[2] += 3.0
+    assert np.abs(contact.evaluate(contact.project(lifted)).eq).max() <= 1e-10
+    broken = contact.nominal_x
+    broken[7 + contact.robot.joint_index['rl_knee_pitch']] = math.nan
+    assert contact.project(broken) is None
+
+
+def wrench_qp_by_slsqp(problem, q):
+    """The contact-wrench QP solved independently (scipy SLSQP on the same data)."""
+    kin = problem.kinematics.at(q, True)
+    term = problem.static_torque
+    gravity = term.gravity(kin)
+    jc = np.vstack([kin.frame_jacobians[f] for f in term.foot_frames])
+    jb, ja = jc[:, :6], jc[:, 6:]
+    rows = np.zeros((34, 12))
+    offsets = np.zeros(34)
+    for k, (matrix, bound) in enumerate(problem.contact_rows()):
+        rows[17 * k:17 * (k + 1), 6 * k:6 * (k + 1)] = matrix
+        offsets[17 * k:17 * (k + 1)] = bound
+
+    def cost(w):
+        tau = gravity[6:] - ja.T @ w
+        return float(tau @ tau)
+
+    result = minimize(cost, np.tile([0, 0, 700.0, 0, 0, 0], 2),
+                      jac=lambda w: -2.0 * ja @ (gravity[6:] - ja.T @ w), method='SLSQP',
+                      constraints=[{'type': 'eq', 'fun': lambda w: jb.T @ w - gravity[:6],
+                                    'jac': lambda w: jb.T},
+                                   {'type': 'ineq', 'fun': lambda w: offsets - rows @ w,
+                                    'jac': lambda w: -rows}],
+                      options={'ftol': 1e-14, 'maxiter': 1000})
+    return result.fun, result.x
+
+
+@pytest.mark.parametrize('seed', [0, 20, 40])
+def test_wrench_qp_matches_an_independent_solution(contact, seed):
+    q = standing_posture(contact, seed, sigma=0.35)
+    state = contact.evaluate(q).state.torque
+    assert state.holdable
+    value, _ = wrench_qp_by_slsqp(contact, q)
+    assert float(state.torques @ state.torques) == pytest.approx(value, rel=1e-6)
+
+
+def test_holdable_wrenches_where_least_squares_pulls_or_tips(contact, least_squares):
+    # Seeds 20 and 40: the least-squares distribution puts a centre of pressure 0.33 m / 0.26 m
+    # outside its sole; the holdable one keeps every foot pushing, inside and within friction.
+    for seed in (20, 40):
+        q = standing_posture(contact, seed, sigma=0.35)
+        loose, held = least_squares.posture(q), contact.posture(q)
+        assert any(m is None or m < -0.1 for m in loose.cop_margins)
+        assert held.holdable
+        min_force = contact.contact.min_normal_force
+        for load in held.feet:
+            assert load.normal_force >= min_force - 1e-6
+            assert load.cop_margin is not None and load.cop_margin >= -1e-9
+            assert load.friction_use is not None and load.friction_use <= 1.0 + 1e-9
+        assert held.cost > loose.cost  # what can really be held costs more torque
+
+
+def test_unholdable_postures_are_infeasible_with_a_reason(contact):
+    # Random standing postures whose COM leaves the support polygon: no wrench holds them.
+    found = 0
+    for seed in range(60):
+        q = standing_posture(contact, seed, sigma=0.35)
+        report = contact.check(q)
+        if report.com_margin > -0.005:
+            continue
+        assert not report.feasible and not report.holdable
+        assert 'no feet wrenches' in report.reason and 'outside the support polygon' in \
+            report.reason
+        found += 1
+    assert found >= 2
+
+
+def test_a_nominal_that_cannot_be_held_is_refused(tmp_path):
+    # Point feet (1 mm soles) and an arm stretched to one side: the COM leaves the line between
+    # the feet, and no wrench distribution can hold the nominal posture.
+    text = Path(CONFIG).read_text().replace("urdf = 'warec1.urdf'",
+                                            f"urdf = '{Path(CONFIG).parent / 'warec1.urdf'}'")
+    text = text.replace('sole_x = [-0.11, 0.11]', 'sole_x = [-0.001, 0.001]')
+    text = text.replace('sole_y = [-0.05, 0.05]', 'sole_y = [-0.001, 0.001]')
+    config = tmp_path / 'point_feet.toml'
+    config.write_text(text)
+    with pytest.raises(InfeasibleNominalError, match='cannot be held'):
+        PostureSpec(str(config), nominal_joints=(('fl_hip_pitch', 1.8),)).build()
+
+
+def test_nominal_term_gradient_and_bounds():
+    spec = PostureSpec(CONFIG, settings=ProblemSettings(nominal_weight=5000.0,
+                                                        max_deviation_deg=10.0))
+    problem = spec.build()
+    q = standing_posture(problem, 3, sigma=0.1)
+    lin = linearize(problem, q)
+    numeric = central_difference(problem, q, lambda x: problem.evaluate(x).cost)
+    np.testing.assert_allclose(lin.gradient, numeric, atol=1e-6 * max(1, np.abs(numeric).max()))
+    joints = problem.nominal_x[7:]
+    assert np.all(problem.upper - joints <= math.radians(10.0) + 1e-12)
+    assert np.all(joints - problem.lower <= math.radians(10.0) + 1e-12)
+    plain = PostureSpec(CONFIG).build()
+    assert problem.cost(q) == pytest.approx(
+        plain.cost(q) + 5000.0 * float(np.sum((q[7:] - joints) ** 2)))
 
 
 def test_contact_cost_is_lower_than_gravity_cost():
     q = PostureSpec(CONFIG).build().nominal_x
-    contact = PostureSpec(CONFIG).build().cost(q)
+    contact_cost = PostureSpec(CONFIG).build().cost(q)
     gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build().cost(q)
-    assert contact != pytest.approx(gravity)
-    assert contact > 0 and gravity > 0
+    assert contact_cost != pytest.approx(gravity)
+    assert contact_cost > 0 and gravity > 0
 
 
 def test_nominal_is_feasible_and_seated():
     problem = PostureSpec(CONFIG).build()
     report = problem.check(problem.nominal_x)
-    assert report.feasible
+    assert report.feasible and report.holdable and report.reason == ''
     assert max(report.foot_position_errors) < 1e-9
     assert report.com_margin > 0.02
     assert report.min_distance > 0.0
@@ -122,6 +286,7 @@ def test_check_rejects_lifted_foot_and_penetration():
     q[2] += 0.01
     report = problem.check(q)
     assert not report.feasible and min(report.foot_position_errors) > 0.009
+    assert 'off its target' in report.reason
     q = problem.nominal_x
     knee = problem.robot.joint_index['fl_knee_pitch']
     q[7 + knee] = problem.lower[knee]
@@ -161,6 +326,24 @@ def test_nominal_outside_limits_is_clamped_with_warning():
     assert any('fl_hip_yaw' in w and 'clamped' in w for w in problem.warnings)
 
 
+def test_with_joints_sets_a_posture_by_name_and_refuses_unknown_names(contact):
+    q = contact.with_joints({'fl_knee_pitch': -1.0})
+    assert q[7 + contact.robot.joint_index['fl_knee_pitch']] == pytest.approx(-1.0)
+    assert np.abs(contact.evaluate(q).eq).max() <= 1e-10
+    with pytest.raises(InvalidInputError, match='valid: .*fl_knee_pitch'):
+        contact.with_joints({'wrist': 0.0})
+    with pytest.raises(InvalidInputError, match='not finite'):
+        contact.with_joints({'fl_knee_pitch': math.inf})
+
+
+@pytest.mark.parametrize('bad', [dict(cost='magic'), dict(nominal_weight=-1.0),
+                                 dict(max_deviation_deg=0.0), dict(friction=-0.1),
+                                 dict(min_normal_force=0.6), dict(collision_margin=1.0)])
+def test_bad_problem_settings_are_refused(bad):
+    with pytest.raises(ConfigError):
+        ProblemSettings(**bad)
+
+
 @pytest.mark.parametrize('bad', [
     dict(name='x', shape='cone', dimensions=(1.0,)),
     dict(name='x', shape='box', dimensions=(1.0, 1.0)),
@@ -174,34 +357,52 @@ def test_bad_obstacles_are_refused(bad):
         Obstacle(**bad)
 
 
-def test_contact_report_gives_feet_loads_and_cop_margins():
+def test_posture_report_gives_loads_efforts_and_deviation():
     problem = PostureSpec(CONFIG).build()
     posture = problem.posture(problem.nominal_x)
-    assert len(posture.foot_normal_forces) == 2
+    assert len(posture.feet) == 2
     # Standing symmetric: each foot carries about half the weight, CoP inside the sole.
     weight = problem.robot.total_mass * 9.81
     assert sum(posture.foot_normal_forces) == pytest.approx(weight, rel=0.02)
     assert all(f == pytest.approx(weight / 2, rel=0.2) for f in posture.foot_normal_forces)
     assert all(m is not None and m > 0 for m in posture.cop_margins)
+    assert all(0.0 <= load.friction_use < 1.0 for load in posture.feet)
+    assert posture.max_torque == pytest.approx(max(abs(t) for t in posture.torques))
+    assert posture.max_torque_joint in posture.joint_names
+    # WAREC-1's URDF gives every joint 300 N·m.
+    assert posture.effort_ratio == pytest.approx(posture.max_torque / 300.0)
+    assert not posture.over_effort_limit
+    assert posture.max_deviation == 0.0
+    document = posture.to_json()
+    assert document['feet'][0]['normal_force_n'] == posture.feet[0].normal_force
     gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build()
-    assert gravity.posture(gravity.nominal_x).foot_normal_forces == ()
+    assert gravity.posture(gravity.nominal_x).feet == ()
 
 
-def test_terms_read_only_the_kinematics_they_are_given(problem):
+def test_terms_read_only_the_kinematics_they_are_given(contact):
     # Kinematics computed at q1, then the problem busy at q2: the terms still answer for q1.
-    q1, q2 = random_interior_posture(problem, 8), random_interior_posture(problem, 9)
-    kin = problem.kinematics.at(q1, derivatives=True)
-    expected = problem.linearize(q1, with_hessian=False)
-    problem.linearize(q2, with_hessian=False)
-    problem.check(q2)
-    rows = [term.linearize(kin) for term in problem.inequalities]
-    np.testing.assert_array_equal(np.concatenate([v for v, _ in rows]), expected.ineq)
-    np.testing.assert_array_equal(np.vstack([j for _, j in rows]), expected.ineq_jacobian)
-    values, jacobian = problem.feet.linearize(kin)
-    np.testing.assert_array_equal(values, expected.eq)
+    q1, q2 = standing_posture(contact, 8), standing_posture(contact, 9)
+    kin = contact.kinematics.at(q1, derivatives=True)
+    expected = linearize(contact, q1)
+    linearize(contact, q2)
+    contact.check(q2)
+    values, jacobian = contact.feet.linearize(kin)
+    np.testing.assert_array_equal(values, expected.evaluation.eq)
     np.testing.assert_array_equal(jacobian, expected.eq_jacobian)
-    cost = problem.static_torque.linearize(kin)
-    assert cost.value / problem.cost_scale == expected.cost
-    np.testing.assert_array_equal(cost.gradient / problem.cost_scale, expected.gradient)
+    cost = contact.static_torque.linearize(kin)
+    assert cost.value / contact.cost_scale == expected.evaluation.cost
+    np.testing.assert_array_equal(cost.gradient / contact.cost_scale, expected.gradient)
     with pytest.raises(ValueError, match='without derivatives'):
-        problem.support.linearize(problem.kinematics.at(q1))
+        contact.support.linearize(contact.kinematics.at(q1))
+
+
+def test_reported_torques_balance_the_floating_base(contact):
+    q = standing_posture(contact, 7)
+    kin = contact.kinematics.at(q, True)
+    state = contact.static_torque.evaluate(kin)
+    gravity = np.asarray(pin.computeGeneralizedGravity(contact.model, contact.model.createData(),
+                                                       q))
+    jc = np.vstack([kin.frame_jacobians[f] for f in contact.robot.foot_frame_ids])
+    residual = gravity - jc.T @ state.wrenches
+    np.testing.assert_allclose(residual[:6], 0.0, atol=1e-6)
+    np.testing.assert_allclose(residual[6:], state.torques, atol=1e-9)

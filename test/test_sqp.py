@@ -1,4 +1,4 @@
-"""The SQP on small problems with known optima, the QP it builds, and its failure handling."""
+"""The SQP on problems with known optima, its QPs and backends, its stopping test, its faults."""
 
 import math
 
@@ -7,51 +7,81 @@ import pytest
 
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.generic import FunctionSpec
-from mpm_ros.core.sqp import Evaluation, Linearization, SqpSettings, SqpSolver, build_qp
+from mpm_ros.core.qp import DaqpSolver, OsqpSolver, QpProblem, elastic
+from mpm_ros.core.sqp import (
+    Evaluation,
+    Linearization,
+    SqpSettings,
+    SqpSolver,
+    build_qp,
+    damped_bfgs,
+)
+
+NO_KEYS = np.zeros(0, dtype=np.int64)
 
 
-class Circle:
-    """min/max x + y on the unit circle x² + y² = 1, with x <= 0.5 (known optima)."""
+class Sphere:
+    """min c·x on the unit sphere x·x = 1 with bounds x_0 <= 0.3 and an inequality x_1 <= 0.4.
 
-    tangent_dim, eq_dim, ineq_dim = 2, 1, 1
+    The optimum has the curved equality, a bound and the inequality active at once (checked by
+    hand below). Without equalities to project on, ``project`` is a radial projection.
+    """
+
+    tangent_dim = 3
+    gradient_scale = 1.0
+    compared_offset = 0
+
+    def __init__(self, c):
+        self.c = np.asarray(c, dtype=float)
 
     def step_bounds(self, x):
-        return np.full(2, -np.inf), np.full(2, np.inf)
+        return np.array([-np.inf, -np.inf, -np.inf]), np.array([0.3 - x[0], np.inf, np.inf])
 
     def integrate(self, x, dx):
-        return x + dx
+        out = x + dx
+        out[0] = min(out[0], 0.3)
+        return out
 
-    def linearize(self, x, with_hessian):
-        return Linearization(
-            cost=float(x.sum()), gradient=np.ones(2),
-            hessian=np.zeros((2, 2)) if with_hessian else None,
-            eq=np.array([x @ x - 1.0]), eq_jacobian=2.0 * x[None, :],
-            ineq=np.array([x[0] - 0.5]), ineq_jacobian=np.array([[1.0, 0.0]]))
+    def difference(self, x0, x1):
+        return x1 - x0
+
+    def project(self, x):
+        # Not onto the sphere: the SQP must handle the curved equality itself here.
+        return x
 
     def evaluate(self, x):
-        return Evaluation(cost=float(x.sum()), eq=np.array([x @ x - 1.0]),
-                          ineq=np.array([x[0] - 0.5]))
+        return Evaluation(x=np.array(x), cost=float(self.c @ x), eq=np.array([x @ x - 1.0]),
+                          group_keys=np.array([0]), group_values=np.array([x[1] - 0.4]))
+
+    def linearize(self, evaluation, refine):
+        x = evaluation.x
+        return Linearization(evaluation=evaluation, gradient=self.c.copy(), curvature=None,
+                             eq_jacobian=2.0 * x[None, :], ineq=np.array([x[1] - 0.4]),
+                             ineq_jacobian=np.array([[0.0, 1.0, 0.0]]),
+                             ineq_groups=np.array([0]), ineq_keys=np.array([0]))
 
 
-# A linear cost has no curvature to steer by: the trust region alone makes progress (slowly).
-LINEAR = SqpSettings(max_iterations=600)
+def sphere_optimum():
+    # min −x0 − x1 − x2 with x0 <= 0.3, x1 <= 0.4 on the sphere: both active, x2 = √(1 − .25).
+    return np.array([0.3, 0.4, math.sqrt(1.0 - 0.09 - 0.16)])
 
 
-def test_minimizes_on_the_circle():
-    result = SqpSolver(Circle(), LINEAR).solve(np.array([0.3, 0.9]), 'minimize')
-    assert result.converged and result.status == 'converged'
-    # A linear cost on a circle is flat to first order at the optimum: the position is known
-    # less tightly than the value.
-    assert result.cost == pytest.approx(-math.sqrt(2.0), abs=1e-3)
-    np.testing.assert_allclose(result.x, [-math.sqrt(0.5)] * 2, atol=2e-2)
-    assert result.violation < 1e-3
+@pytest.mark.parametrize('qp_solver', ['daqp', 'osqp'])
+def test_converges_with_a_bound_an_inequality_and_a_curved_equality_active(qp_solver):
+    problem = Sphere([-1.0, -1.0, -1.0])
+    result = SqpSolver(problem, SqpSettings(qp_solver=qp_solver)).solve(
+        np.array([-0.5, -0.5, 0.7]))
+    assert result.status == 'converged'
+    np.testing.assert_allclose(result.x, sphere_optimum(), atol=1e-6)
+    assert result.kkt_residual <= 1e-4
+    assert result.violation <= 1e-8
 
 
-def test_maximizes_on_the_circle_with_the_inequality_active():
-    result = SqpSolver(Circle(), LINEAR).solve(np.array([-0.9, 0.2]), 'maximize')
-    assert result.cost == pytest.approx(0.5 + math.sqrt(0.75), abs=2e-3)
-    np.testing.assert_allclose(result.x, [0.5, math.sqrt(0.75)], atol=2e-2)
-    assert result.violation < 1e-3
+def test_maximizes_on_the_sphere():
+    # max x0 − x2: the bound x0 <= 0.3 is active, the inequality is not: x1 = 0, x2 < 0.
+    result = SqpSolver(Sphere([1.0, 0.0, -1.0])).solve(np.array([0.2, 0.1, -0.9]), 'maximize')
+    assert result.converged
+    np.testing.assert_allclose(result.x, [0.3, 0.0, -math.sqrt(0.91)], atol=1e-6)
 
 
 def test_box_constrained_quadratic_min_and_max():
@@ -60,26 +90,36 @@ def test_box_constrained_quadratic_min_and_max():
     problem = spec.build()
     solver = SqpSolver(problem)
     low = solver.solve(problem.nominal_x, 'minimize')
-    np.testing.assert_allclose(low.x, [0.3, -0.2], atol=1e-3)
+    assert low.converged
+    np.testing.assert_allclose(low.x, [0.3, -0.2], atol=1e-5)
     high = solver.solve(np.array([-0.5, 0.5]), 'maximize')
+    assert high.converged
     np.testing.assert_allclose(high.x, [-1.0, 1.0], atol=1e-9)
     assert high.cost == pytest.approx(1.69 + 2 * 1.44)
 
 
-def test_rosenbrock_converges_with_exact_gradient():
+def test_rosenbrock_converges_to_its_minimum():
     spec = FunctionSpec(cost=lambda x: float((1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2),
                         gradient=lambda x: np.array([
                             -2 * (1 - x[0]) - 400 * x[0] * (x[1] - x[0] ** 2),
                             200 * (x[1] - x[0] ** 2)]),
                         lower=(-2.0, -2.0), upper=(2.0, 2.0), nominal=(-1.0, 1.5))
     problem = spec.build()
-    result = SqpSolver(problem, SqpSettings(max_iterations=200)).solve(problem.nominal_x)
+    result = SqpSolver(problem, SqpSettings(max_iterations=500)).solve(problem.nominal_x)
     assert result.converged
-    np.testing.assert_allclose(result.x, [1.0, 1.0], atol=2e-2)
+    np.testing.assert_allclose(result.x, [1.0, 1.0], atol=1e-3)
+
+
+def test_a_stalled_solve_is_not_called_converged():
+    # Too few iterations for the sphere from far away: the status says so.
+    result = SqpSolver(Sphere([-1.0, -1.0, -1.0]), SqpSettings(max_iterations=2)).solve(
+        np.array([-0.9, -0.1, 0.1]))
+    assert result.status == 'iteration_limit' and not result.converged
+    assert result.kkt_residual > 1e-4
 
 
 def test_deadline_cuts_a_solve_short():
-    result = SqpSolver(Circle()).solve(np.array([0.3, 0.9]), deadline=0.0)
+    result = SqpSolver(Sphere([1.0, 1.0, 1.0])).solve(np.array([0.3, 0.9, 0.0]), deadline=0.0)
     assert result.status == 'deadline' and not result.converged and result.iterations == 0
 
 
@@ -87,25 +127,99 @@ def test_nonfinite_start_is_reported_not_raised():
     spec = FunctionSpec(cost=lambda x: float('nan'), lower=(-1.0,), upper=(1.0,))
     problem = spec.build()
     result = SqpSolver(problem).solve(problem.nominal_x)
-    assert not result.converged
+    assert result.status == 'nonfinite' and not result.converged
 
 
 def test_qp_matrices_have_the_documented_layout():
-    lin = Circle().linearize(np.array([0.6, 0.8]), with_hessian=True)
-    qp = build_qp(lin, np.full(2, -np.inf), np.full(2, np.inf), trust_radius=0.1,
-                  penalty=7.0, sense='maximize', regularization=1e-4)
-    # z = [dx (2), s+ (1), s- (1), t (1)]
-    assert qp.P.shape == (5, 5) and qp.A.shape == (1 + 1 + 5, 5)
-    np.testing.assert_allclose(qp.q, [-1.0, -1.0, 7.0, 7.0, 7.0])
-    np.testing.assert_allclose(qp.A[0], [1.2, 1.6, -1.0, 1.0, 0.0])
-    np.testing.assert_allclose(qp.A[1], [1.0, 0.0, 0.0, 0.0, -1.0])
-    np.testing.assert_allclose(qp.lower[2:4], -0.1)
-    np.testing.assert_allclose(qp.upper[2:4], 0.1)
-    assert qp.upper[1] == pytest.approx(-0.1)  # g = 0.6 - 0.5
+    problem = Sphere([1.0, 2.0, 3.0])
+    x = np.array([0.6, 0.8, 0.0])
+    lin = problem.linearize(problem.evaluate(x), False)
+    lower, upper = problem.step_bounds(x)
+    qp = build_qp(lin, 2.0 * np.eye(3), lower, upper, max_step=0.1, sign=-1.0)
+    np.testing.assert_allclose(qp.c, [-1.0, -2.0, -3.0])
+    np.testing.assert_allclose(qp.A_eq, [[1.2, 1.6, 0.0]])
+    np.testing.assert_allclose(qp.b_eq, [0.0])
+    np.testing.assert_allclose(qp.A_in, [[0.0, 1.0, 0.0]])
+    assert qp.b_in[0] == pytest.approx(-0.4)
+    # The step box meets the bound x0 <= 0.3 (dx0 <= −0.3 here).
+    np.testing.assert_allclose(qp.upper, [-0.3, 0.1, 0.1])
+    np.testing.assert_allclose(qp.lower, [-0.1, -0.1, -0.1])
 
 
-def test_bad_settings_are_refused():
-    with pytest.raises(ConfigError, match='trust_radius'):
-        SqpSettings(trust_radius=-1.0)
-    with pytest.raises(ConfigError, match='sense'):
-        SqpSolver(Circle()).solve(np.zeros(2), 'sideways')  # type: ignore[arg-type]
+def random_qp(seed, n=8, m_eq=2, m_in=6):
+    """A random strictly convex QP with a known feasible point (so it has a solution)."""
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(n, n))
+    feasible = rng.uniform(-0.4, 0.4, n)
+    A_eq, A_in = rng.normal(size=(m_eq, n)), rng.normal(size=(m_in, n))
+    return QpProblem(P=M @ M.T + np.eye(n), c=5.0 * rng.normal(size=n), A_eq=A_eq,
+                     b_eq=A_eq @ feasible, A_in=A_in,
+                     b_in=A_in @ feasible + rng.uniform(0.0, 0.2, m_in), lower=np.full(n, -0.5),
+                     upper=np.full(n, 0.5))
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_qp_backends_agree_and_their_multipliers_satisfy_stationarity(seed):
+    qp = random_qp(seed)
+    daqp, osqp = DaqpSolver().solve(qp), OsqpSolver().solve(qp)
+    assert daqp.solved and osqp.solved
+    np.testing.assert_allclose(daqp.x, osqp.x, atol=1e-6)
+    for solution in (daqp, osqp):
+        residual = qp.P @ solution.x + qp.c + qp.A_eq.T @ solution.eq_multipliers + \
+            qp.A_in.T @ solution.ineq_multipliers + solution.bound_multipliers
+        assert np.abs(residual).max() < 1e-6
+        assert np.all(solution.ineq_multipliers >= 0.0)
+        # Complementarity: multipliers only on active rows and bounds.
+        slack = qp.b_in - qp.A_in @ solution.x
+        assert np.abs(solution.ineq_multipliers * slack).max() < 1e-6
+        at_bound = np.isclose(np.abs(solution.x), 0.5, atol=1e-7)
+        assert np.all(np.abs(solution.bound_multipliers[~at_bound]) < 1e-6)
+
+
+def test_inconsistent_rows_are_infeasible_and_the_elastic_qp_solves_them():
+    n = 2
+    qp = QpProblem(P=np.eye(n), c=np.zeros(n), A_eq=np.zeros((0, n)), b_eq=np.zeros(0),
+                   A_in=np.array([[1.0, 0.0], [-1.0, 0.0]]), b_in=np.array([-1.0, -1.0]),
+                   lower=np.full(n, -5.0), upper=np.full(n, 5.0))
+    assert DaqpSolver().solve(qp).status == 'infeasible'
+    soft = elastic(qp, penalty=10.0)
+    solution = soft.step(DaqpSolver().solve(soft.qp))
+    assert solution.solved and solution.x.shape == (n,)
+    # x0 >= 1 and x0 <= −1 cannot both hold: the ℓ1 slacks split the difference.
+    assert -1.0 - 1e-6 <= solution.x[0] <= 1.0 + 1e-6
+    assert np.all(solution.ineq_multipliers <= 10.0 + 1e-3)
+
+
+def test_qp_backends_refuse_bad_data_without_raising():
+    qp = random_qp(3)
+    bad = QpProblem(qp.P, np.full(qp.dim, np.nan), qp.A_eq, qp.b_eq, qp.A_in, qp.b_in,
+                    qp.lower, qp.upper)
+    assert DaqpSolver().solve(bad).status == 'failed'
+    assert OsqpSolver().solve(bad).status == 'failed'
+
+
+def test_damped_bfgs_stays_positive_definite_and_skips_kinks():
+    B = np.eye(3)
+    s = np.array([1.0, 0.0, 0.0])
+    # Negative curvature along s: the damped update keeps B ≻ 0.
+    updated = damped_bfgs(B, s, np.array([-1.0, 0.0, 0.0]))
+    assert np.all(np.linalg.eigvalsh(updated) > 0)
+    # A huge gradient jump (a kink) is not taken as curvature.
+    assert np.array_equal(damped_bfgs(B, s, np.array([1e7, 0.0, 0.0]), max_curvature=1e4), B)
+    # A consistent secant pair is reproduced: B⁺ s = y.
+    y = np.array([3.0, 1.0, 0.0])
+    np.testing.assert_allclose(damped_bfgs(B, s, y) @ s, y)
+
+
+@pytest.mark.parametrize('bad', [dict(max_iterations=0), dict(kkt_tolerance=0.0),
+                                 dict(max_step=-1.0), dict(armijo=0.7), dict(backtrack=1.0),
+                                 dict(hessian='newton'), dict(qp_solver='gurobi'),
+                                 dict(refine='sometimes')])
+def test_bad_settings_are_refused(bad):
+    with pytest.raises(ConfigError):
+        SqpSettings(**bad)
+
+
+def test_unknown_sense_is_refused_with_the_choices():
+    with pytest.raises(ConfigError, match='valid: maximize, minimize'):
+        SqpSolver(Sphere([1.0, 1.0, 1.0])).solve(np.zeros(3), 'sideways')  # type: ignore[arg-type]

@@ -51,8 +51,9 @@ def test_each_strategy_finds_rechecked_feasible_minima_on_the_robot(search, stra
         assert max(report.foot_position_errors) <= 1e-3
         assert report.min_distance >= 0.0 and report.com_margin >= 0.0
         assert minimum.cost == pytest.approx(problem.cost(minimum.x))
-    # Anytime: every feasible solve was streamed as it finished.
-    assert len(seen) == result.stats.feasible
+    # Anytime: every certified solve was streamed as it finished, and only those.
+    assert len(seen) == result.stats.certified
+    assert all(solve.certified and solve.kkt_residual <= 1e-4 for solve, _ in seen)
     assert (result.local_maximum is not None) == (strategy == 'mpm')
     if strategy == 'mpm':
         nominal_cost = problem.cost(result.nominal_x)
@@ -134,8 +135,10 @@ def test_strategy_objects_answer_centre_and_start_i(search):
     with pytest.raises(ConfigError, match='valid: mpm, nominal, uniform'):
         strategy_named('auto')
     nominal = strategy_named('nominal')
-    centre, maximum = nominal.centre(problem, solver, deadline=math.inf, should_stop=bool)
-    assert maximum is None and np.array_equal(centre, problem.nominal_x)
+    centre, maximum, certificate = nominal.centre(problem, solver, problem.nominal_x,
+                                                  deadline=math.inf, should_stop=bool)
+    assert maximum is None and certificate is None
+    assert np.array_equal(centre, problem.nominal_x)
     starts = Starts(nominal, centre, 0.3, seed=4)
     # Start i depends on (seed, i) alone, whichever process asks and in whatever order.
     later, first = starts.point(problem, 5), starts.point(problem, 0)
@@ -154,14 +157,18 @@ def test_start_indices_interleave_without_overlap():
     assert sorted(i for s in slots for i in s) == list(range(10))
 
 
-def test_tally_counts_solves_and_the_first_feasible_time():
-    def solve(feasible, status='converged', at=1.0):
-        return LocalSolve(index=0, x=np.zeros(2), cost=0.0, converged=feasible,
-                          feasible=feasible, status=status, iterations=1, elapsed_s=0.1,
-                          finished_at_s=at, flat_directions=np.zeros((0, 2)) if feasible else None)
+def test_tally_counts_solves_and_the_first_certified_time():
+    def solve(certified, status='converged', at=1.0, feasible=None):
+        return LocalSolve(index=0, x=np.zeros(2), cost=0.0, converged=status == 'converged',
+                          feasible=certified if feasible is None else feasible,
+                          certified=certified, status=status, iterations=1, elapsed_s=0.1,
+                          finished_at_s=at,
+                          flat_directions=np.zeros((0, 2)) if certified else None)
     tally = Tally()
     assert not tally.count(solve(False, 'qp_failure', at=0.5))
+    assert not tally.count(solve(False, 'stalled', at=0.6, feasible=True))
     assert tally.count(solve(True, at=0.7))
     assert tally.count(solve(True, at=0.9))
-    assert (tally.solves, tally.converged, tally.feasible, tally.dropped) == (3, 2, 2, 1)
-    assert tally.first_feasible_s == 0.7
+    assert (tally.solves, tally.converged, tally.stalled, tally.feasible, tally.certified,
+            tally.dropped) == (4, 2, 1, 3, 2, 1)
+    assert tally.first_certified_s == 0.7

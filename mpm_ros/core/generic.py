@@ -2,27 +2,27 @@
 
     optimize f(x)  subject to  lower <= x <= upper
 
-The gradient is the user's when given, else central differences (step 1e-6 · max(1, |x_i|)).
-The minimization model of the curvature is a central-difference Hessian of the gradient,
-projected onto the positive semidefinite cone (negative eigenvalues set to zero).
+The gradient is the user's when given, else central differences (step 1e-6 · max(1, |x_i|));
+the SQP's quasi-Newton model learns the curvature, and the certificate differentiates the
+gradient once more at a candidate minimum.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 import math
 
 import numpy as np
 
-from mpm_ros.core.errors import InvalidInputError
-from mpm_ros.core.minima import reduced_flat_directions
+from mpm_ros.core.errors import InvalidInputError, choices_message
 from mpm_ros.core.sqp import Evaluation, Linearization
 from mpm_ros.core.types import FloatArray
 
 CostFunction = Callable[[FloatArray], float]
 GradientFunction = Callable[[FloatArray], Sequence[float] | FloatArray]
 _EMPTY = np.zeros(0)
+_NO_KEYS = np.zeros(0, dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,9 @@ class FunctionProblem:
         nominal_cost = self.cost(nominal)
         self.cost_resolution = 1e-5 * max(1.0, abs(nominal_cost) if math.isfinite(
             nominal_cost) else 1.0)
+        scale = float(np.linalg.norm(self.gradient(nominal))) if math.isfinite(nominal_cost) \
+            else 1.0
+        self._gradient_scale = max(1.0, scale) if math.isfinite(scale) else 1.0
 
     @property
     def tangent_dim(self) -> int:
@@ -88,13 +91,13 @@ class FunctionProblem:
         return int(self.lower.size)
 
     @property
-    def eq_dim(self) -> int:
-        """No equality constraints."""
-        return 0
+    def gradient_scale(self) -> float:
+        """‖∇f‖ at the nominal point, at least 1: the scale of KKT residuals."""
+        return self._gradient_scale
 
     @property
-    def ineq_dim(self) -> int:
-        """No inequality constraints besides the box."""
+    def compared_offset(self) -> int:
+        """Every coordinate is compared between minima."""
         return 0
 
     def step_bounds(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -102,8 +105,16 @@ class FunctionProblem:
         return self.lower - x, self.upper - x
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """X + dx projected into the box (the QP honours bounds only to its tolerance)."""
+        """X + dx projected into the box (round-off of the QP's bounds)."""
         return np.clip(x + dx, self.lower, self.upper)
+
+    def difference(self, x0: FloatArray, x1: FloatArray) -> FloatArray:
+        """X1 − x0."""
+        return np.asarray(x1 - x0)
+
+    def project(self, x: FloatArray) -> FloatArray:
+        """No equality constraints: x itself."""
+        return x
 
     def cost(self, x: FloatArray) -> float:
         """f(x); non-finite or non-numeric values become inf so the SQP rejects the step."""
@@ -129,32 +140,36 @@ class FunctionProblem:
             grad[i] = (self.cost(x + e) - self.cost(x - e)) / (2 * h)
         return grad
 
-    def _psd_hessian(self, x: FloatArray) -> FloatArray:
-        n = x.size
-        hess = np.empty((n, n))
-        for i in range(n):
-            h = 1e-5 * max(1.0, abs(x[i]))
-            e = np.zeros_like(x)
-            e[i] = h
-            hess[:, i] = (self.gradient(x + e) - self.gradient(x - e)) / (2 * h)
-        hess = 0.5 * (hess + hess.T)
-        if not np.all(np.isfinite(hess)):
-            return np.zeros((n, n))
-        values, vectors = np.linalg.eigh(hess)
-        return np.asarray((vectors * np.maximum(values, 0.0)) @ vectors.T)
-
-    def linearize(self, x: FloatArray, with_hessian: bool) -> Linearization:
-        """Cost, gradient and (if asked) the PSD Hessian model; no constraint rows."""
-        n = x.size
-        return Linearization(
-            cost=self.cost(x), gradient=self.gradient(x),
-            hessian=self._psd_hessian(x) if with_hessian else None,
-            eq=_EMPTY, eq_jacobian=np.zeros((0, n)), ineq=_EMPTY,
-            ineq_jacobian=np.zeros((0, n)))
-
     def evaluate(self, x: FloatArray) -> Evaluation:
-        """Cost only."""
-        return Evaluation(cost=self.cost(x), eq=_EMPTY, ineq=_EMPTY)
+        """The cost; no constraint besides the box."""
+        return Evaluation(x=np.array(x, dtype=float), cost=self.cost(x), eq=_EMPTY,
+                          group_keys=_NO_KEYS, group_values=_EMPTY)
+
+    def linearize(self, evaluation: Evaluation, refine: bool) -> Linearization:
+        """The gradient (no curvature model: the SQP's BFGS learns it)."""
+        n = self.tangent_dim
+        return Linearization(evaluation=evaluation, gradient=self.gradient(evaluation.x),
+                             curvature=None, eq_jacobian=np.zeros((0, n)), ineq=_EMPTY,
+                             ineq_jacobian=np.zeros((0, n)), ineq_groups=_NO_KEYS,
+                             ineq_keys=_NO_KEYS)
+
+    def lagrangian_gradient(self, x: FloatArray, reference: Linearization, sign: float,
+                            eq_multipliers: FloatArray,
+                            row_multipliers: FloatArray) -> FloatArray:
+        """±∇f(x) (the box's multipliers are fixed by the certificate)."""
+        return sign * self.gradient(x)
+
+    def chart(self, x0: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """X₀ + v and the identity."""
+        return self.integrate(x0, v), np.eye(self.tangent_dim)
+
+    def near_groups(self, x: FloatArray, reach: float) -> tuple[int, ...]:
+        """No optional constraints."""
+        return ()
+
+    def fixed_linearization(self, x: FloatArray, groups: tuple[int, ...]) -> Linearization:
+        """The same linearization as the SQP's (no constraint rows)."""
+        return self.linearize(self.evaluate(x), False)
 
     @property
     def nominal_x(self) -> FloatArray:
@@ -178,10 +193,19 @@ class FunctionProblem:
         return bool(np.all(x >= self.lower - 1e-9) and np.all(x <= self.upper + 1e-9)
                     and math.isfinite(self.cost(x)))
 
-    def flat_directions(self, x: FloatArray) -> FloatArray:
-        """Directions of (near) zero curvature of the PSD Hessian model, in x."""
-        lower_active = x <= self.lower + 1e-7
-        upper_active = x >= self.upper - 1e-7
-        active = np.eye(x.size)[lower_active | upper_active]
-        return reduced_flat_directions(self._psd_hessian(x), active, joint_offset=0,
-                                       tolerance=1e-6)
+    def with_joints(self, joints: Mapping[str, float]) -> FloatArray:
+        """The nominal point with coordinates set by name ('x0', 'x1', ...), clipped.
+
+        Raises:
+            InvalidInputError: an unknown coordinate name or a non-finite value.
+
+        """
+        x = self.nominal_x
+        names = [f'x{i}' for i in range(self.tangent_dim)]
+        for name, value in joints.items():
+            if name not in names:
+                raise InvalidInputError(choices_message('coordinate', name, names))
+            if not math.isfinite(value):
+                raise InvalidInputError(f'coordinate {name!r} is {value}, not finite')
+            x[names.index(name)] = value
+        return np.clip(x, self.lower, self.upper)

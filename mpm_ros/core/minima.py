@@ -5,7 +5,8 @@ Two minima a and b are the same when, in the compared coordinates (joint angles,
     ‖(I − F Fᵀ)(x_b − x_a)‖₂ < threshold   and   |f_b − f_a| <= 0.05 max(|f_a|, |f_b|) + ε_f
 
 where the columns of F span the flat directions of either minimum (eigenvectors of the reduced
-cost-curvature model with near-zero eigenvalue). Zero-torque minima often come as continua (a
+Hessian of the Lagrangian with near-zero eigenvalue, from the minimum's certificate:
+:mod:`mpm_ros.core.certificate`). Zero-torque minima often come as continua (a
 balanced arm's yaw joints are free); projecting those directions out counts such a valley once
 instead of once per sample of it. A minimum with no flat direction is *isolated*. ε_f is the
 problem's cost resolution (costs closer than that are equal: 1e-6 of the robot's cost scale,
@@ -24,42 +25,9 @@ DEFAULT_DISTINCT_THRESHOLD = 0.1
 COST_RELATIVE_TOLERANCE = 0.05
 
 
-def reduced_flat_directions(hessian: FloatArray, constraints: FloatArray,
-                            joint_offset: int, tolerance: float = 1e-4) -> FloatArray:
-    """Flat directions of a Hessian restricted to a constraint null space, in joint coordinates.
-
-    Args:
-        hessian: n × n model of the cost curvature in the tangent space.
-        constraints: m × n Jacobian of the active constraints (rows may be dependent).
-        joint_offset: index of the first compared coordinate in the tangent space.
-        tolerance: eigenvalue threshold below which a direction counts as flat.
-
-    Returns:
-        k × (n − joint_offset) matrix with orthonormal rows.
-
-    """
-    n = hessian.shape[0]
-    if constraints.size:
-        _, sing, vt = np.linalg.svd(constraints)
-        rank = int(np.sum(sing > 1e-8 * max(1.0, float(sing[0]))))
-        basis = vt[rank:].T
-    else:
-        basis = np.eye(n)
-    empty = np.zeros((0, n - joint_offset))
-    if basis.shape[1] == 0:
-        return empty
-    values, vectors = np.linalg.eigh(basis.T @ hessian @ basis)
-    flat = (basis @ vectors[:, values < tolerance])[joint_offset:]
-    if flat.shape[1] == 0:
-        return empty
-    q_mat, r_mat = np.linalg.qr(flat)
-    keep = np.abs(np.diag(r_mat)) > 1e-6
-    return np.asarray(q_mat[:, keep].T)
-
-
 @dataclass(frozen=True)
 class Minimum:
-    """A feasible local minimum.
+    """A certified local minimum.
 
     Attributes:
         x: the configuration (problem coordinates).
@@ -68,6 +36,9 @@ class Minimum:
         flat_directions: k × len(coordinates), orthonormal rows; empty when isolated.
         solve_index: index of the local solve that found it (its start's seed index).
         hits: how many local solves reached this minimum.
+        kkt_residual: the certificate's relative first-order residual.
+        min_curvature: the smallest eigenvalue of the reduced Hessian of the Lagrangian
+            (scaled cost per rad²; inf when no direction is free).
 
     """
 
@@ -77,6 +48,8 @@ class Minimum:
     flat_directions: FloatArray
     solve_index: int
     hits: int = 1
+    kkt_residual: float = 0.0
+    min_curvature: float = float('inf')
 
     @property
     def isolated(self) -> bool:

@@ -24,7 +24,7 @@ from typing import Any
 from mpm_ros.core.problem import ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import MAX_BUDGET_S, RunConfig
-from mpm_ros.core.strategies import STRATEGIES
+from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
 from mpm_ros.core.terms.static_torque import COST_MODES
 
 _NOT_GIVEN = object()
@@ -135,8 +135,18 @@ OPTIONS: tuple[Option, ...] = (
     Option('workers', '--workers', int, _RUN.workers, 'processes solving, the caller included',
            unset=0, unset_means='every core', low=0, high=MAX_NODE_WORKERS, cli_default=None),
     Option('cost', '--cost', str, _PROBLEM.cost,
-           'cost mode; contact: feet wrenches chosen to minimize torques; gravity: '
-           'generalized gravity only', choices=COST_MODES),
+           'cost mode; contact: torques with feet wrenches the soles can hold (pushing, centre '
+           'of pressure inside, within friction); unconstrained-wrench: least-squares wrenches '
+           'under the equilibrium only; gravity: generalized gravity only', choices=COST_MODES),
+    Option('nominal_weight', '--nominal-weight', float, _PROBLEM.nominal_weight,
+           'weight w of the closeness term w Σ (q_i − q_nom,i)², (N·m)² per rad² (0: off)',
+           low=0.0, high=1e9),
+    Option('max_deviation_deg', '--max-deviation-deg', float, _PROBLEM.max_deviation_deg,
+           'largest change of any joint from its nominal angle', unit='deg', unset=0.0,
+           unset_means='the joint limits only', low=0.0, high=360.0),
+    Option('local_solver', '--local-solver', str, _RUN.local_solver,
+           "local solver; sqp: the project's (certified stopping test); slsqp: scipy's SLSQP, "
+           'the reference', choices=LOCAL_SOLVERS),
     Option('collision_margin', '--collision-margin', float, _PROBLEM.collision_margin,
            'distance kept from obstacles and between links', unit='m', low=0.0, high=0.5),
     Option('com_margin', '--com-margin', float, _PROBLEM.com_margin,
@@ -162,14 +172,17 @@ def run_config(values: Mapping[str, Any]) -> RunConfig:
         max_postures=values.get('max_postures'),
         sigma=math.radians(sigma_deg) if sigma_deg is not None else None,
         seed=values.get('seed'), workers=values.get('workers'),
-        max_solves=values.get('max_solves'))
+        max_solves=values.get('max_solves'),
+        local_solver=values.get('local_solver') or _RUN.local_solver)
 
 
 def problem_settings(values: Mapping[str, Any]) -> ProblemSettings:
     """The problem settings of option values by name; ConfigError when out of range."""
     return ProblemSettings(cost=values['cost'], collision_margin=values['collision_margin'],
                            com_margin=values['com_margin'],
-                           self_collision=values['self_collision'])
+                           self_collision=values['self_collision'],
+                           nominal_weight=values.get('nominal_weight') or 0.0,
+                           max_deviation_deg=values.get('max_deviation_deg'))
 
 
 __all__ = ['BY_NAME', 'OPTIONS', 'Option', 'from_parameters', 'problem_settings', 'run_config']

@@ -3,17 +3,20 @@
 Decision variable: the whole configuration q (floating base + joints); steps dx live in the
 tangent space (nv = 6 + n_joints), so the base quaternion never needs a norm constraint.
 
-    optimize  f(q) = Σ_i τ_i(q)²          (actuated joints, static torques, (N·m)²)
-    subject to  lower <= q_joints <= upper
+    optimize  f(q) = Σ_i τ_i(q)² [+ w Σ_i (q_i − q_nom,i)²]     ((N·m)²)
+    subject to  lower <= q_joints <= upper  (∩ q_nom ± max deviation, when set)
                 log6(T_f⁻¹ · oMf(q)) = 0        for both feet f (6D pose equalities)
                 A c_xy(q) <= b − com_margin     (COM ground projection in the support polygon)
                 d_k(q) >= collision_margin      (signed distance, self pairs and obstacles)
 
-Each line is a term of :mod:`mpm_ros.core.terms` (static torque with its cost modes, feet,
-support polygon, collisions), evaluated at a :class:`~mpm_ros.core.kinematics.Kinematics`
-computed once per point; :class:`PostureProblem` sets them up, stacks them for the SQP
-(:meth:`PostureProblem.linearize`, :meth:`PostureProblem.evaluate`) and checks and reports
-final postures.
+Each line is a term of :mod:`mpm_ros.core.terms` (static torque with its cost modes — by
+default the feet push with wrenches a robot can hold —, closeness to the nominal, feet, support
+polygon, collisions), evaluated at a :class:`~mpm_ros.core.kinematics.Kinematics` computed
+once per point. :class:`PostureProblem` sets them up, implements the SQP's protocol
+(:meth:`~PostureProblem.evaluate`, :meth:`~PostureProblem.linearize`,
+:meth:`~PostureProblem.project` onto the feet), the certificate's
+(:meth:`~PostureProblem.lagrangian_gradient`) and the reference solver's
+(:meth:`~PostureProblem.fixed_linearization`), and checks and reports final postures.
 
 Internally the cost is divided by ``cost_scale`` = (m g · 0.1 m)² so that the SQP's penalties and
 tolerances are robot independent; every reported cost is in (N·m)².
@@ -23,10 +26,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache, reduce
+from functools import lru_cache
 import logging
 import math
-import operator
 
 import numpy as np
 import pinocchio as pin
@@ -38,24 +40,35 @@ from mpm_ros.core.errors import (
     choices_message,
 )
 from mpm_ros.core.kinematics import Kinematics, KinematicsModel
-from mpm_ros.core.minima import reduced_flat_directions
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.sqp import Evaluation, Linearization
-from mpm_ros.core.terms import ConstraintTerm, CostLinearization, CostTerm
-from mpm_ros.core.terms.collisions import Collisions, collision_geometry
+from mpm_ros.core.terms.collisions import Collisions, PairState, Pieces, collision_geometry
 from mpm_ros.core.terms.feet import FeetPoses, flat_targets
-from mpm_ros.core.terms.static_torque import COST_MODES, CostMode, StaticTorque
+from mpm_ros.core.terms.nominal import NominalCloseness
+from mpm_ros.core.terms.static_torque import (
+    COST_MODES,
+    ContactModel,
+    CostMode,
+    StaticTorque,
+    TorqueState,
+    contact_rows,
+)
 from mpm_ros.core.terms.support_polygon import SupportPolygon
 from mpm_ros.core.types import (
     BASE_NQ,
     BASE_NV,
     BASE_ORIENTATION,
     BASE_POSITION,
+    SPATIAL_DIM,
     FloatArray,
 )
 
 GRAVITY = 9.81
+LEVER_M = 0.1  # the cost scale is (m g · LEVER_M)²: the torque of the weight on 10 cm
+PROJECTION_TOLERANCE = 1e-10  # ‖h‖∞ of a projection onto the feet (m, rad)
+PROJECTION_ITERATIONS = 10
+INFEASIBILITY_SHARE = 0.01  # a violation of 1 % of the weight costs one cost scale
 logger = logging.getLogger('mpm_ros')
 
 
@@ -64,12 +77,21 @@ class ProblemSettings:
     """Constraints and cost of the posture problem.
 
     Attributes:
-        cost: 'contact' or 'gravity' (module docstring).
+        cost: 'contact' (feet wrenches that can be held: pushing, centre of pressure in each
+            sole, friction), 'unconstrained-wrench' (least squares under the equilibrium only)
+            or 'gravity' (:mod:`~mpm_ros.core.terms.static_torque`).
         collision_margin: signed distance the optimizer keeps on every checked pair, metres.
         com_margin: distance the COM projection keeps inside the support polygon, metres.
         self_collision: check robot-robot pairs (obstacle pairs are always checked).
-        activation_distance: pairs closer than margin + this are linearized each iteration, m.
-        max_active_pairs: cap on linearized pairs per iteration (the closest are kept).
+        nominal_weight: w of the closeness term, (N·m)² per rad² (0: the paper's problem).
+        max_deviation_deg: each joint stays within this of its nominal angle (None: only the
+            joint limits), degrees.
+        friction: the soles' friction coefficient (None: the robot config's).
+        min_normal_force: each foot's normal force as a share of the weight (None: the
+            config's).
+        activation_distance: pairs closer than margin + this are linearized, metres.
+        probe_band: pairs closer than margin + this get the pieces of their distance probed
+            when the solver asks for a refined model, metres.
         foot_position_tolerance: feasibility check on each foot's position error, metres.
         foot_rotation_tolerance: feasibility check on each foot's rotation error, radians.
         nominal_foot_tolerance: how far off the ground / tilted (m, rad) a nominal foot may be.
@@ -80,24 +102,42 @@ class ProblemSettings:
     collision_margin: float = 0.01
     com_margin: float = 0.02
     self_collision: bool = True
-    activation_distance: float = 0.08
-    max_active_pairs: int = 16
+    nominal_weight: float = 0.0
+    max_deviation_deg: float | None = None
+    friction: float | None = None
+    min_normal_force: float | None = None
+    activation_distance: float = 0.05
+    probe_band: float = 0.005
     foot_position_tolerance: float = 1e-3
     foot_rotation_tolerance: float = 0.01
     nominal_foot_tolerance: float = 0.02
 
     def __post_init__(self) -> None:
-        """Refuse unknown cost modes and out-of-range margins."""
+        """Refuse unknown cost modes and out-of-range values, with the valid range."""
         if self.cost not in COST_MODES:
             raise ConfigError(choices_message('cost mode', self.cost, COST_MODES))
         for name in ('collision_margin', 'com_margin'):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 <= value <= 0.5):
                 raise ConfigError(f'{name} must be in [0, 0.5] m, got {value!r}')
-        if not (math.isfinite(self.activation_distance) and self.activation_distance > 0):
-            raise ConfigError('activation_distance must be > 0 m')
-        if self.max_active_pairs < 1:
-            raise ConfigError('max_active_pairs must be >= 1')
+        if not (math.isfinite(self.nominal_weight) and 0.0 <= self.nominal_weight <= 1e9):
+            raise ConfigError(f'nominal_weight must be in [0, 1e9] (N·m)²/rad², got '
+                              f'{self.nominal_weight!r}')
+        if self.max_deviation_deg is not None and not (
+                math.isfinite(self.max_deviation_deg) and 0.0 < self.max_deviation_deg <= 360):
+            raise ConfigError(f'max_deviation_deg must be in (0, 360] degrees, got '
+                              f'{self.max_deviation_deg!r}')
+        if self.friction is not None and not (math.isfinite(self.friction)
+                                              and 0.0 <= self.friction <= 5.0):
+            raise ConfigError(f'friction must be in [0, 5], got {self.friction!r}')
+        if self.min_normal_force is not None and not (
+                math.isfinite(self.min_normal_force) and 0.0 <= self.min_normal_force < 0.5):
+            raise ConfigError(f'min_normal_force must be a share of the weight in [0, 0.5), '
+                              f'got {self.min_normal_force!r}')
+        for name in ('activation_distance', 'probe_band'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f'{name} must be > 0 m, got {value!r}')
 
 
 @dataclass(frozen=True)
@@ -111,17 +151,54 @@ class Feasibility:
     com_margin: float
     min_distance: float
     closest_pair: str
+    holdable: bool = True
+    reason: str = ''
+
+
+@dataclass(frozen=True)
+class FootLoad:
+    """One foot's share of the load in a posture (the cost's wrench distribution).
+
+    Attributes:
+        wrench: force (N) then moment (N·m) in the sole frame.
+        normal_force: f_z, newtons.
+        cop_margin: how far the centre of pressure lies inside the sole (m; negative
+            outside; None when the foot would pull).
+        friction_use: ‖f_t‖ / (μ f_z) (above 1: sliding; None when it pulls).
+
+    """
+
+    wrench: tuple[float, ...]
+    normal_force: float
+    cop_margin: float | None
+    friction_use: float | None
+
+    def to_json(self) -> dict[str, object]:
+        """The JSON object of one foot."""
+        return {'wrench': list(self.wrench), 'normal_force_n': self.normal_force,
+                'cop_margin_m': self.cop_margin, 'friction_use': self.friction_use}
 
 
 @dataclass(frozen=True)
 class Posture:
     """A posture, as reported to users (JSON, ROS messages).
 
-    ``foot_normal_forces`` (N) and ``cop_margins`` (m, distance of each foot's centre of
-    pressure inside its sole rectangle, negative outside, None when the foot pulls) describe the
-    torque-minimizing feet wrenches of the contact cost; they are not constraints of the
-    problem (the wrench distribution is an equality-constrained least squares), so they are
-    reported for users to judge, and empty in the gravity mode.
+    Attributes:
+        cost: f(q), (N·m)².
+        joint_names, positions: the joint angles (rad).
+        base_position, base_orientation_xyzw: the floating base in the world.
+        torques: static torques of the actuated joints, N·m.
+        min_distance: smallest signed distance over the checked pairs, m.
+        com_margin: how far the COM projection is inside the support polygon, m.
+        foot_errors: each foot's (position m, rotation rad) error from its target.
+        feasible: the nonlinear check passed (limits, feet, COM, distances, holdable).
+        holdable: a wrench distribution within the contact rows exists (contact mode).
+        feet: each foot's load (empty in the gravity mode).
+        max_torque: the largest |τ_i|, N·m, and ``max_torque_joint`` its joint.
+        effort_ratio: max_i |τ_i| / effort_i over joints with an effort limit (URDF).
+        over_effort_limit: some |τ_i| exceeds its URDF effort limit.
+        max_deviation: the largest |q_i − q_nom,i|, rad, and ``max_deviation_joint`` its joint.
+
     """
 
     cost: float
@@ -134,8 +211,24 @@ class Posture:
     com_margin: float
     foot_errors: tuple[tuple[float, float], ...]
     feasible: bool
-    foot_normal_forces: tuple[float | None, ...] = ()
-    cop_margins: tuple[float | None, ...] = ()
+    holdable: bool = True
+    feet: tuple[FootLoad, ...] = ()
+    max_torque: float = 0.0
+    max_torque_joint: str = ''
+    effort_ratio: float | None = None
+    over_effort_limit: bool = False
+    max_deviation: float = 0.0
+    max_deviation_joint: str = ''
+
+    @property
+    def foot_normal_forces(self) -> tuple[float, ...]:
+        """Each foot's normal force, N."""
+        return tuple(load.normal_force for load in self.feet)
+
+    @property
+    def cop_margins(self) -> tuple[float | None, ...]:
+        """Each foot's centre-of-pressure margin, m."""
+        return tuple(load.cop_margin for load in self.feet)
 
     def to_json(self) -> dict[str, object]:
         """The JSON object of the CLI output (``P`` in the README)."""
@@ -146,18 +239,39 @@ class Posture:
             'torques': list(self.torques), 'min_distance': self.min_distance,
             'com_margin': self.com_margin,
             'foot_errors': [{'position_m': p, 'rotation_rad': r} for p, r in self.foot_errors],
-            'feasible': self.feasible,
+            'feasible': self.feasible, 'holdable': self.holdable,
+            'feet': [load.to_json() for load in self.feet],
             'foot_normal_forces_n': list(self.foot_normal_forces),
             'cop_margins_m': list(self.cop_margins),
+            'max_torque_nm': self.max_torque, 'max_torque_joint': self.max_torque_joint,
+            'effort_ratio': self.effort_ratio, 'over_effort_limit': self.over_effort_limit,
+            'max_deviation_rad': self.max_deviation,
+            'max_deviation_joint': self.max_deviation_joint,
         }
+
+
+@dataclass(frozen=True)
+class _State:
+    """What :meth:`PostureProblem.evaluate` keeps for :meth:`PostureProblem.linearize`."""
+
+    kin: Kinematics
+    torque: TorqueState
+    pairs: PairState
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """What a linearization's inequality rows are: the COM edges, then distance pieces."""
+
+    pieces: Pieces
 
 
 class PostureProblem:
     """Constraints, cost and checks of one posture problem (a robot, a nominal, obstacles).
 
-    Implements the :class:`mpm_ros.core.sqp.SqpProblem` protocol and what the search strategies
-    need. The terms are attributes (``static_torque``, ``feet``, ``support``, ``collisions``);
-    ``costs``, ``equalities`` and ``inequalities`` list them in the order they are stacked.
+    Implements :class:`mpm_ros.core.sqp.SqpProblem`, the certificate's and the reference
+    solver's protocols, and what the search strategies need. The terms are attributes
+    (``static_torque``, ``closeness``, ``feet``, ``support``, ``collisions``).
     """
 
     def __init__(
@@ -171,8 +285,8 @@ class PostureProblem:
 
         Raises:
             InvalidInputError: unknown joint names, NaN/inf values, duplicate obstacle names.
-            InfeasibleNominalError: the nominal puts a foot off the ground or tilted, or is in
-                collision (the message names the pair or obstacle).
+            InfeasibleNominalError: the nominal puts a foot off the ground or tilted, is in
+                collision (the message names the pair or obstacle), or cannot be held.
 
         """
         self.robot = robot
@@ -183,28 +297,40 @@ class PostureProblem:
         names = [o.name for o in self.obstacles]
         if len(set(names)) != len(names):
             raise InvalidInputError(f'obstacle names must be unique, got {names}')
-        self.cost_scale = (robot.total_mass * GRAVITY * 0.1) ** 2
+        weight = robot.total_mass * GRAVITY
+        self.cost_scale = (weight * LEVER_M) ** 2
         self.cost_resolution = 1e-6 * self.cost_scale
         self.joint_names = robot.joint_names
-        self.lower = robot.lower
-        self.upper = robot.upper
         feet = robot.foot_frame_ids
         geom_model, pairs = collision_geometry(robot, self.obstacles, s.self_collision)
         self.kinematics = KinematicsModel(self.model, geom_model, feet)
         self.collisions = Collisions(self.model, geom_model, pairs, s.collision_margin,
-                                     s.activation_distance, s.max_active_pairs)
+                                     s.activation_distance, s.probe_band)
+        self._data = self.model.createData()
+        self.joint_lower = robot.lower
+        self.joint_upper = robot.upper
+        self.lower, self.upper = robot.lower, robot.upper
         self.nominal_q = self._nominal(nominal_joints)
-        nominal = self.kinematics.at(self.nominal_q)
+        self._restrict_to_deviation()
+        nominal = self.kinematics.at(self.nominal_q, derivatives=True)
         self.foot_targets = flat_targets([nominal.frame_placements[f] for f in feet])
         self.feet = FeetPoses(feet, self.foot_targets)
         self.support = SupportPolygon.under_feet(self.foot_targets, robot.config.feet,
                                                  s.com_margin)
         self.support_hull = self.support.hull
-        self.static_torque = StaticTorque(self.model, feet, s.cost)
-        self.costs: tuple[CostTerm, ...] = (self.static_torque,)
-        self.equalities: tuple[ConstraintTerm, ...] = (self.feet,)
-        self.inequalities: tuple[ConstraintTerm, ...] = (self.support, self.collisions)
-        self._check_nominal_collisions(nominal)
+        config = robot.config.contact
+        self.contact = ContactModel(
+            friction=config.friction if s.friction is None else s.friction,
+            min_normal_force=weight * (config.min_normal_force if s.min_normal_force is None
+                                       else s.min_normal_force))
+        self.static_torque = StaticTorque(
+            self.model, feet, s.cost, robot.config.feet, self.contact,
+            infeasibility_price=self.cost_scale / (INFEASIBILITY_SHARE * weight) ** 2)
+        self.closeness = NominalCloseness(self.nominal_q, s.nominal_weight)
+        self._com_keys = -1 - np.arange(self.support.dim)
+        self._check_nominal(nominal)
+        self._gradient_scale = max(1.0, float(np.linalg.norm(
+            self.linearize(self.evaluate(self.nominal_q), False).gradient)))
 
     # -- set-up ---------------------------------------------------------------------------
 
@@ -245,13 +371,31 @@ class PostureProblem:
                     f'{tol} m / rad)')
         return q
 
-    def _check_nominal_collisions(self, nominal: Kinematics) -> None:
+    def _restrict_to_deviation(self) -> None:
+        """Joint bounds ∩ nominal ± max deviation (when set)."""
+        if self.settings.max_deviation_deg is None:
+            return
+        deviation = math.radians(self.settings.max_deviation_deg)
+        joints = self.nominal_q[BASE_NQ:]
+        self.lower = np.maximum(self.joint_lower, joints - deviation)
+        self.upper = np.minimum(self.joint_upper, joints + deviation)
+
+    def _check_nominal(self, nominal: Kinematics) -> None:
         distances = self.collisions.distances(nominal)
         if distances.size and distances.min() < 0.0:
             worst = int(np.argmin(distances))
             raise InfeasibleNominalError(
                 f'the nominal posture is in collision: {self.collisions.labels[worst]} '
                 f'penetrate by {-distances[worst] * 1000:.1f} mm')
+        torque = self.static_torque.evaluate(nominal)
+        if not torque.holdable:
+            margin = self.support.com_margin(nominal)
+            raise InfeasibleNominalError(
+                'the nominal posture cannot be held: no feet wrenches keep each foot pushing '
+                f'with >= {self.contact.min_normal_force:.1f} N, the centre of pressure in its '
+                f'sole and the friction (μ = {self.contact.friction:g}) in its cone '
+                f'(violation {torque.slack:.1f} N; COM {margin * 1000:+.0f} mm inside the '
+                'support polygon)')
 
     # -- SqpProblem protocol --------------------------------------------------------------
 
@@ -261,17 +405,17 @@ class PostureProblem:
         return int(self.model.nv)
 
     @property
-    def eq_dim(self) -> int:
-        """Rows of the equality terms (two 6D foot poses)."""
-        return sum(term.dim for term in self.equalities)
+    def gradient_scale(self) -> float:
+        """‖∇f‖ (scaled) at the nominal posture, at least 1: the scale of KKT residuals."""
+        return self._gradient_scale
 
     @property
-    def ineq_dim(self) -> int:
-        """Rows of the inequality terms: support-polygon edges, then collision pairs (padded)."""
-        return sum(term.dim for term in self.inequalities)
+    def compared_offset(self) -> int:
+        """The joints start after the base's 6 tangent coordinates."""
+        return BASE_NV
 
     def step_bounds(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Joint limits as bounds on dx; the base is free."""
+        """Joint bounds as bounds on dx; the base is free."""
         lower = np.full(self.tangent_dim, -np.inf)
         upper = np.full(self.tangent_dim, np.inf)
         lower[BASE_NV:] = self.lower - x[BASE_NQ:]
@@ -279,96 +423,242 @@ class PostureProblem:
         return lower, upper
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """X ⊕ dx on the floating-base configuration manifold, joints kept within limits.
+        """X ⊕ dx on the floating-base configuration manifold, joints kept within bounds.
 
-        The QP honours the limits only to its tolerance; clipping is the exact projection.
+        The QP's steps honour the bounds to round-off; clipping is the exact projection.
         """
         out = np.asarray(pin.integrate(self.model, x, dx))
         np.clip(out[BASE_NQ:], self.lower, self.upper, out=out[BASE_NQ:])
         return out
 
-    def linearize(self, x: FloatArray, with_hessian: bool) -> Linearization:
-        """Every term's values and exact first derivatives at x, stacked (scaled cost)."""
-        kin = self.kinematics.at(x, derivatives=True)
-        cost = _sum_costs([term.linearize(kin) for term in self.costs])
-        eq = [term.linearize(kin) for term in self.equalities]
-        ineq = [term.linearize(kin) for term in self.inequalities]
-        residual = cost.residual_jacobian
-        hessian = 2.0 * residual.T @ residual / self.cost_scale if with_hessian else None
-        return Linearization(
-            cost=cost.value / self.cost_scale, gradient=cost.gradient / self.cost_scale,
-            hessian=hessian,
-            eq=np.concatenate([v for v, _ in eq]), eq_jacobian=np.vstack([j for _, j in eq]),
-            ineq=np.concatenate([v for v, _ in ineq]),
-            ineq_jacobian=np.vstack([j for _, j in ineq]))
+    def difference(self, x0: FloatArray, x1: FloatArray) -> FloatArray:
+        """X1 ⊖ x0 in the tangent space at x0."""
+        return np.asarray(pin.difference(self.model, x0, x1))
+
+    def project(self, x: FloatArray) -> FloatArray | None:
+        """X moved onto both feet's targets (min-norm Gauss–Newton; joints at a bound held).
+
+        Returns None when the feet cannot be reached (a singular leg, a target out of reach).
+        """
+        model, data = self.model, self._data
+        q = np.array(x, dtype=float)
+        for _ in range(PROJECTION_ITERATIONS):
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacements(model, data)
+            errors, jacobians = [], []
+            for frame, target in zip(self.feet.frames, self.feet.targets):
+                local = target.actInv(data.oMf[frame])
+                errors.append(np.asarray(pin.log6(local).vector))
+                jacobians.append(pin.Jlog6(local) @ pin.getFrameJacobian(
+                    model, data, frame, pin.ReferenceFrame.LOCAL))
+            error = np.concatenate(errors)
+            worst = float(np.abs(error).max())
+            if not math.isfinite(worst):
+                return None
+            if worst <= PROJECTION_TOLERANCE:
+                return q
+            free = np.ones(self.tangent_dim, dtype=bool)
+            joints = q[BASE_NQ:]
+            free[BASE_NV:] = (joints > self.lower) & (joints < self.upper)
+            jacobian = np.vstack(jacobians)[:, free]
+            try:
+                move = -jacobian.T @ np.linalg.solve(jacobian @ jacobian.T, error)
+            except np.linalg.LinAlgError:
+                return None
+            step = np.zeros(self.tangent_dim)
+            step[free] = move
+            q = self.integrate(q, step)
+        return None
 
     def evaluate(self, x: FloatArray) -> Evaluation:
-        """Values at x (cost scaled, constraints in metres and radians)."""
-        kin = self.kinematics.at(x)
-        return Evaluation(cost=self._cost(kin) / self.cost_scale,
-                          eq=np.concatenate([term.values(kin) for term in self.equalities]),
-                          ineq=np.concatenate([term.values(kin) for term in self.inequalities]))
+        """Values at x: scaled cost, feet errors, COM edges and near pairs as groups."""
+        kin = self.kinematics.at(x, derivatives=True)
+        torque = self.static_torque.evaluate(kin)
+        pairs = self.collisions.evaluate(kin)
+        cost = (torque.value + self.closeness.value(kin)) / self.cost_scale
+        return Evaluation(
+            x=kin.q, cost=cost, eq=self.feet.values(kin),
+            group_keys=np.concatenate([self._com_keys, pairs.pairs]).astype(np.int64),
+            group_values=np.concatenate([self.support.values(kin),
+                                         self.collisions.values(pairs)]),
+            state=_State(kin, torque, pairs))
 
-    def _cost(self, kin: Kinematics) -> float:
-        return reduce(operator.add, [term.value(kin) for term in self.costs])
+    def linearize(self, evaluation: Evaluation, refine: bool) -> Linearization:
+        """Exact first derivatives at ``evaluation.x`` (+ the probed pieces with ``refine``)."""
+        state: _State = evaluation.state
+        kin = state.kin
+        torque = self.static_torque.linearize(kin, state.torque)
+        closeness = self.closeness.linearize(kin)
+        _, eq_jacobian = self.feet.linearize(kin)
+        com_values, com_jacobian = self.support.linearize(kin)
+        pieces = self.collisions.witnesses(kin, state.pairs)
+        if refine:
+            pieces = Pieces.concatenate([pieces, self.collisions.probe(kin, state.pairs,
+                                                                       pieces)])
+        piece_values, piece_jacobian = self.collisions.rows(kin, pieces)
+        residual = torque.residual_jacobian
+        curvature = 2.0 * residual.T @ residual
+        if self.closeness.weight > 0.0:
+            curvature += 2.0 * closeness.residual_jacobian.T @ closeness.residual_jacobian
+        return Linearization(
+            evaluation=evaluation,
+            gradient=(torque.gradient + closeness.gradient) / self.cost_scale,
+            curvature=curvature / self.cost_scale, eq_jacobian=eq_jacobian,
+            ineq=np.concatenate([com_values, piece_values]),
+            ineq_jacobian=np.vstack([com_jacobian, piece_jacobian]),
+            ineq_groups=np.concatenate([self._com_keys, pieces.pairs]).astype(np.int64),
+            ineq_keys=np.concatenate([self._com_keys, pieces.keys]).astype(np.int64),
+            state=_Rows(pieces))
+
+    # -- certificate and reference-solver protocols ----------------------------------------
+
+    def lagrangian_gradient(self, x: FloatArray, reference: Linearization, sign: float,
+                            eq_multipliers: FloatArray,
+                            row_multipliers: FloatArray) -> FloatArray:
+        """±∇f + J_hᵀν + Σ μ_r ∇g_r at x, the rows being ``reference``'s COM edges and pieces."""
+        kin = self.kinematics.at(x, derivatives=True)
+        torque = self.static_torque.linearize(kin)
+        gradient = sign * (torque.gradient + self.closeness.linearize(kin).gradient) / \
+            self.cost_scale
+        _, eq_jacobian = self.feet.linearize(kin)
+        _, com_jacobian = self.support.linearize(kin)
+        rows: _Rows = reference.state
+        _, piece_jacobian = self.collisions.rows(kin, rows.pieces)
+        n_com = self.support.dim
+        return np.asarray(gradient + eq_jacobian.T @ eq_multipliers
+                          + com_jacobian.T @ row_multipliers[:n_com]
+                          + piece_jacobian.T @ row_multipliers[n_com:])
+
+    def chart(self, x0: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """X₀ ⊕ v (joints clipped to their bounds) and ∂(x₀ ⊕ v)/∂v."""
+        return self.integrate(x0, v), np.asarray(
+            pin.dIntegrate(self.model, x0, v, pin.ArgumentPosition.ARG1))
+
+    def near_groups(self, x: FloatArray, reach: float) -> tuple[int, ...]:
+        """The pairs within ``reach`` (m) of their margin at x."""
+        distances = self.collisions.distances(self.kinematics.at(x))
+        return tuple(int(k) for k in np.flatnonzero(distances < self.settings.collision_margin
+                                                    + reach))
+
+    def fixed_linearization(self, x: FloatArray, groups: tuple[int, ...]) -> Linearization:
+        """The COM edges and exactly the pairs ``groups`` (one witness row each), at x."""
+        kin = self.kinematics.at(x, derivatives=True)
+        torque = self.static_torque.evaluate(kin)
+        pairs = self.collisions.evaluate_pairs(kin, groups)
+        cost = (torque.value + self.closeness.value(kin)) / self.cost_scale
+        evaluation = Evaluation(
+            x=kin.q, cost=cost, eq=self.feet.values(kin),
+            group_keys=np.concatenate([self._com_keys, pairs.pairs]).astype(np.int64),
+            group_values=np.concatenate([self.support.values(kin),
+                                         self.collisions.values(pairs)]),
+            state=_State(kin, torque, pairs))
+        return self.linearize(evaluation, False)
 
     # -- results --------------------------------------------------------------------------
 
     def cost(self, q: FloatArray) -> float:
         """f(q) in (N·m)²."""
-        return self._cost(self.kinematics.at(q))
+        kin = self.kinematics.at(q, derivatives=True)
+        return self.static_torque.value(kin) + self.closeness.value(kin)
 
     def torques(self, q: FloatArray) -> FloatArray:
         """Static actuated-joint torques at q (N·m) under the configured cost mode."""
-        return self.static_torque.torques(self.kinematics.at(q))
+        return self.static_torque.torques(self.kinematics.at(q, derivatives=True))
 
     def distances(self, q: FloatArray) -> FloatArray:
         """Signed distances of every checked pair at q, metres."""
         return self.collisions.distances(self.kinematics.at(q))
 
     def check(self, q: FloatArray) -> Feasibility:
-        """The nonlinear feasibility check of the issue: limits, feet, COM, distances >= 0."""
+        """The nonlinear feasibility check: bounds, feet, COM, distances >= 0, holdable."""
         tol = 1e-9
         joints = q[BASE_NQ:]
         within = bool(np.all(joints >= self.lower - tol) and np.all(joints <= self.upper + tol))
-        kin = self.kinematics.at(q)
+        kin = self.kinematics.at(q, derivatives=True)
         pos_err, rot_err = self.feet.pose_errors(kin)
         com_margin = self.support.com_margin(kin)
         dist = self.collisions.distances(kin)
         min_distance = float(dist.min()) if dist.size else math.inf
         closest = self.collisions.labels[int(np.argmin(dist))] if dist.size else ''
+        holdable = self.static_torque.evaluate(kin).holdable
         s = self.settings
-        feasible = (within and max(pos_err) <= s.foot_position_tolerance
-                    and max(rot_err) <= s.foot_rotation_tolerance
-                    and com_margin >= 0.0 and min_distance >= 0.0)
-        return Feasibility(feasible=feasible, within_limits=within,
+        reasons = []
+        if not within:
+            reasons.append('a joint is outside its bounds')
+        if max(pos_err) > s.foot_position_tolerance or max(rot_err) > s.foot_rotation_tolerance:
+            reasons.append(f'a foot is {max(pos_err) * 1000:.1f} mm / {max(rot_err):.3f} rad '
+                           'off its target')
+        if com_margin < 0.0:
+            reasons.append(f'the COM is {-com_margin * 1000:.1f} mm outside the support polygon')
+        if min_distance < 0.0:
+            reasons.append(f'{closest} penetrate by {-min_distance * 1000:.1f} mm')
+        if not holdable:
+            reasons.append('no feet wrenches within the contact limits hold the posture')
+        return Feasibility(feasible=not reasons, within_limits=within,
                            foot_position_errors=(pos_err[0], pos_err[1]),
                            foot_rotation_errors=(rot_err[0], rot_err[1]),
                            com_margin=com_margin, min_distance=min_distance,
-                           closest_pair=closest)
+                           closest_pair=closest, holdable=holdable, reason='; '.join(reasons))
+
+    def is_feasible(self, x: FloatArray) -> bool:
+        """The nonlinear check (:meth:`check`) passes."""
+        return self.check(x).feasible
 
     def posture(self, q: FloatArray) -> Posture:
-        """Describe q for users."""
+        """Describe q for users (loads, torques against the effort limits, deviation)."""
         report = self.check(q)
+        kin = self.kinematics.at(q, derivatives=True)
+        torque = self.static_torque.evaluate(kin)
+        tau = torque.torques
         position, orientation = q[BASE_POSITION], q[BASE_ORIENTATION]
+        worst = int(np.argmax(np.abs(tau))) if tau.size else 0
+        limits = self.robot.effort_limits
+        limited = limits > 0.0
+        ratio = float(np.max(np.abs(tau[limited]) / limits[limited])) if limited.any() else None
+        deviation = np.abs(self.closeness.deviation(q))
+        farthest = int(np.argmax(deviation)) if deviation.size else 0
         return Posture(
-            cost=self.cost(q), joint_names=self.joint_names,
+            cost=torque.value + self.closeness.value(kin), joint_names=self.joint_names,
             positions=tuple(float(v) for v in q[BASE_NQ:]),
             base_position=(float(position[0]), float(position[1]), float(position[2])),
             base_orientation_xyzw=(float(orientation[0]), float(orientation[1]),
                                    float(orientation[2]), float(orientation[3])),
-            torques=tuple(float(t) for t in self.torques(q)),
+            torques=tuple(float(t) for t in tau),
             min_distance=report.min_distance, com_margin=report.com_margin,
             foot_errors=tuple(zip(report.foot_position_errors, report.foot_rotation_errors)),
-            feasible=report.feasible, **self._contact_report(q))
+            feasible=report.feasible, holdable=report.holdable,
+            feet=self._foot_loads(torque),
+            max_torque=float(abs(tau[worst])) if tau.size else 0.0,
+            max_torque_joint=self.joint_names[worst] if tau.size else '',
+            effort_ratio=ratio, over_effort_limit=ratio is not None and ratio > 1.0,
+            max_deviation=float(deviation[farthest]) if deviation.size else 0.0,
+            max_deviation_joint=self.joint_names[farthest] if deviation.size else '')
 
-    def _contact_report(self, q: FloatArray) -> dict[str, tuple[float | None, ...]]:
-        """Normal force and centre-of-pressure margin of each foot (contact mode only)."""
-        if self.settings.cost != 'contact':
-            return {}
-        forces, margins = self.static_torque.feet_loads(self.kinematics.at(q),
-                                                        self.robot.config.feet)
-        return {'foot_normal_forces': forces, 'cop_margins': margins}
+    def _foot_loads(self, torque: TorqueState) -> tuple[FootLoad, ...]:
+        """Each foot's wrench, normal force, CoP margin and friction use (not in gravity mode)."""
+        if not torque.wrenches.size:
+            return ()
+        loads = []
+        for k, foot in enumerate(self.robot.config.feet):
+            wrench = torque.wrenches[SPATIAL_DIM * k:SPATIAL_DIM * (k + 1)]
+            force, moment = wrench[:3], wrench[3:]
+            normal = float(force[2])
+            if normal <= 0.0:
+                loads.append(FootLoad(tuple(float(v) for v in wrench), normal, None, None))
+                continue
+            # Sole frames have their origin on the sole surface, z up: p_cop = (−m_y, m_x)/f_z.
+            cop_x, cop_y = -moment[1] / normal, moment[0] / normal
+            margin = float(min(cop_x - foot.sole_x[0], foot.sole_x[1] - cop_x,
+                               cop_y - foot.sole_y[0], foot.sole_y[1] - cop_y))
+            friction = self.contact.friction
+            use = float(math.hypot(force[0], force[1]) / (friction * normal)) \
+                if friction > 0 else math.inf
+            loads.append(FootLoad(tuple(float(v) for v in wrench), normal, margin, use))
+        return tuple(loads)
+
+    def contact_rows(self) -> list[tuple[FloatArray, FloatArray]]:
+        """Each foot's holdable-wrench rows C, d (C w <= d in the sole frame)."""
+        return [contact_rows(foot, self.contact) for foot in self.robot.config.feet]
 
     # -- search hooks ---------------------------------------------------------------------
 
@@ -382,44 +672,37 @@ class PostureProblem:
         return x[BASE_NQ:]
 
     def perturb(self, x: FloatArray, sigma: float, rng: np.random.Generator) -> FloatArray:
-        """X with N(0, σ²) added to every joint (clamped into the limits), base unchanged."""
+        """X with N(0, σ²) added to every joint (clamped into the bounds), base unchanged."""
         out = x.copy()
         out[BASE_NQ:] = np.clip(x[BASE_NQ:] + rng.normal(0.0, sigma, size=x.shape[0] - BASE_NQ),
                                 self.lower, self.upper)
         return out
 
     def sample_uniform(self, rng: np.random.Generator) -> FloatArray:
-        """Joints uniform within the limits, base at the nominal pose."""
+        """Joints uniform within the bounds, base at the nominal pose."""
         out = self.nominal_q.copy()
         out[BASE_NQ:] = rng.uniform(self.lower, self.upper)
         return out
 
-    def flat_directions(self, x: FloatArray) -> FloatArray:
-        """Orthonormal joint-space directions along which the minimum at x is flat (k × n_j).
+    def with_joints(self, joints: Mapping[str, float]) -> FloatArray:
+        """The nominal configuration with the named joints set (clamped), feet re-seated.
 
-        The Gauss–Newton Hessian is reduced to the null space of the active constraints (feet
-        and active inequalities); eigenvectors with eigenvalue below 1e-4 (scaled cost per rad²)
-        are the flat valley directions.
+        Raises:
+            InvalidInputError: an unknown joint (the message lists the valid ones) or a
+                non-finite value.
+
         """
-        lin = self.linearize(x, with_hessian=True)
-        assert lin.hessian is not None
-        active = lin.ineq > -1e-4
-        constraints = np.vstack([lin.eq_jacobian, lin.ineq_jacobian[active]])
-        return reduced_flat_directions(lin.hessian, constraints, joint_offset=BASE_NV)
-
-    def is_feasible(self, x: FloatArray) -> bool:
-        """The nonlinear check (:meth:`check`) passes."""
-        return self.check(x).feasible
-
-
-def _sum_costs(parts: Sequence[CostLinearization]) -> CostLinearization:
-    """The cost terms added up; their residuals stacked (Σ 2 RᵢᵀRᵢ = 2 RᵀR)."""
-    if len(parts) == 1:
-        return parts[0]
-    return CostLinearization(
-        value=reduce(operator.add, [p.value for p in parts]),
-        gradient=reduce(operator.add, [p.gradient for p in parts]),
-        residual_jacobian=np.vstack([p.residual_jacobian for p in parts]))
+        q = self.nominal_x
+        index = self.robot.joint_index
+        for name, value in joints.items():
+            if name not in index:
+                raise InvalidInputError(choices_message('joint', name, self.joint_names))
+            if not math.isfinite(value):
+                raise InvalidInputError(f'joint {name!r} is {value}, not finite')
+            q[BASE_NQ + index[name]] = value
+        np.clip(q[BASE_NQ:], self.lower, self.upper, out=q[BASE_NQ:])
+        projected = self.project(q)
+        return projected if projected is not None else q
 
 
 @lru_cache(maxsize=4)
@@ -457,3 +740,7 @@ class PostureSpec:
         """The problem object the strategies and the SQP work on."""
         return PostureProblem(self.robot(), dict(self.nominal_joints), self.obstacles,
                               self.settings)
+
+
+__all__ = ['Feasibility', 'FootLoad', 'GRAVITY', 'Posture', 'PostureProblem', 'PostureSpec',
+           'ProblemSettings']

@@ -22,6 +22,10 @@ A new robot needs a URDF and a TOML config beside it, no code. The config schema
 
     [collision]
     skip_pairs = [['torso', 'fl_hip_roll_link']]   # link-name pairs never checked
+
+    [contact]                            # optional; these are the defaults
+    friction = 0.5                       # Coulomb coefficient of the soles
+    min_normal_force = 0.02              # each foot pushes with >= this share of the weight
 """
 
 from __future__ import annotations
@@ -60,6 +64,21 @@ class FootSpec:
 
 
 @dataclass(frozen=True)
+class ContactSpec:
+    """How the soles may push: friction coefficient and minimum normal force.
+
+    Attributes:
+        friction: Coulomb coefficient μ between the soles and the ground.
+        min_normal_force: each foot's normal force is at least this share of the robot's
+            weight.
+
+    """
+
+    friction: float = 0.5
+    min_normal_force: float = 0.02
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """What is specific to one robot besides its URDF."""
 
@@ -71,6 +90,7 @@ class RobotConfig:
     nominal_joints: tuple[tuple[str, float], ...]
     skip_pairs: tuple[tuple[str, str], ...]
     config_path: Path | None = None
+    contact: ContactSpec = ContactSpec()
 
 
 def urdf_dir() -> Path:
@@ -156,11 +176,33 @@ def load_robot_config(path: str | Path, urdf_override: str | Path | None = None)
         raise RobotModelError('nominal.base_orientation_xyzw must be a unit quaternion')
     return RobotConfig(
         name=str(robot.get('name', path.stem)), urdf_path=urdf_path,
+        contact=_contact(data.get('contact', {}), path),
         feet=(feet[0], feet[1]),
         base_position=(position[0], position[1], position[2]),
         base_orientation_xyzw=(orientation[0], orientation[1], orientation[2], orientation[3]),
         nominal_joints=tuple(nominal_joints),
         skip_pairs=tuple((p[0], p[1]) for p in skip), config_path=path.resolve())
+
+
+def _contact(section: Any, path: Path) -> ContactSpec:
+    """The [contact] section (friction in [0, 5], min_normal_force share in [0, 0.5))."""
+    if not isinstance(section, dict):
+        raise RobotModelError(f'robot config {path}: [contact] must be a table')
+    unknown = sorted(set(section) - {'friction', 'min_normal_force'})
+    if unknown:
+        raise RobotModelError(choices_message('key in [contact]', unknown[0],
+                                              ('friction', 'min_normal_force')))
+    defaults = ContactSpec()
+    (friction,) = _float_tuple([section.get('friction', defaults.friction)], 1,
+                               'contact.friction')
+    (share,) = _float_tuple([section.get('min_normal_force', defaults.min_normal_force)], 1,
+                            'contact.min_normal_force')
+    if not 0.0 <= friction <= 5.0:
+        raise RobotModelError(f'contact.friction must be in [0, 5], got {friction}')
+    if not 0.0 <= share < 0.5:
+        raise RobotModelError(f'contact.min_normal_force must be a share of the weight in '
+                              f'[0, 0.5), got {share}')
+    return ContactSpec(friction, share)
 
 
 def _check_urdf_xml(text: str, where: str) -> None:
@@ -241,6 +283,8 @@ class RobotModel:
         self.lower[unlimited] = -math.pi
         self.upper[unlimited] = math.pi
         self.total_mass = float(pin.computeTotalMass(model))
+        # The URDF's <limit effort>, N·m per actuated joint (0 where the URDF gives none).
+        self.effort_limits: FloatArray = np.array(model.effortLimit[BASE_NV:], dtype=float)
         frame_names = [f.name for f in model.frames]
         self.foot_frame_ids: tuple[int, int] = (0, 0)
         ids = []

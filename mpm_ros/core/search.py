@@ -1,9 +1,12 @@
 """The anytime search loop of Algorithm 1, under a wall-clock budget.
 
-    centre, local maximum ← strategy.centre()            (Max-σ-Min: maximize from x₀)
+    centre, local maximum ← strategy.centre(origin)      (Max-σ-Min: maximize from x₀)
     until the budget, the solve limit or the posture limit:
         x_s ← start i of the strategy                    (:mod:`mpm_ros.core.strategies`)
-        x* ← minimize from x_s, check it, keep it if it is a new distinct minimum
+        x* ← minimize from x_s, certify it, keep it if it is a new distinct minimum
+
+Only certified minima are kept (:mod:`mpm_ros.core.certificate`); the tally counts the others
+by why they were not.
 
 The calling process solves start indices 0, W, 2W, ... while the ``W − 1`` worker processes of
 a :class:`~mpm_ros.core.workers.WorkerPool` solve the others and report back.
@@ -22,12 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from mpm_ros.core.errors import ConfigError, choices_message
+from mpm_ros.core.certificate import Certificate
+from mpm_ros.core.errors import ConfigError, InvalidInputError, choices_message
 from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
-from mpm_ros.core.sqp import SqpResult, SqpSettings, SqpSolver
+from mpm_ros.core.sqp import SqpResult, SqpSettings
 from mpm_ros.core.strategies import (
+    LOCAL_SOLVERS,
     STRATEGIES,
     LocalSolve,
+    LocalSolver,
     SearchProblem,
     Starts,
     local_solve,
@@ -42,6 +48,8 @@ MAX_BUDGET_S = 3600.0
 GRACE_S = 0.5
 # Statuses of a local solve that produced no usable point (counted as dropped).
 DROPPED_STATUSES = ('nonfinite', 'qp_failure')
+# Statuses of a solve that stopped short of its first-order test.
+STALLED_STATUSES = ('stalled', 'iteration_limit')
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,10 @@ class RunConfig:
         distinct_threshold: distinctness threshold of :mod:`mpm_ros.core.minima`, radians.
         maximization_share: the maximization gets at most this share of the budget.
         sqp: SQP tuning.
+        local_solver: 'sqp' (the project's) or 'slsqp' (scipy's, the reference).
+        explore_from: (name, radians) of a posture to look around instead of the nominal
+            (nominal sampling draws around it, Max-σ-Min maximizes from it); the nominal still
+            fixes the feet and the closeness term. Empty: the nominal.
 
     """
 
@@ -73,11 +85,20 @@ class RunConfig:
     distinct_threshold: float = DEFAULT_DISTINCT_THRESHOLD
     maximization_share: float = 0.5
     sqp: SqpSettings = field(default_factory=SqpSettings)
+    local_solver: str = 'sqp'
+    explore_from: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
-        """Refuse impossible budgets and unknown strategies with a reason."""
+        """Refuse impossible budgets, unknown strategies and solvers with a reason."""
         if self.strategy not in STRATEGIES:
             raise ConfigError(choices_message('strategy', self.strategy, STRATEGIES))
+        if self.local_solver not in LOCAL_SOLVERS:
+            raise ConfigError(choices_message('local solver', self.local_solver,
+                                              LOCAL_SOLVERS))
+        for name, value in self.explore_from:
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise InvalidInputError(f'explore_from joint {name!r} is {value!r}, not a '
+                                        'finite number')
         if not (isinstance(self.budget_s, (int, float)) and math.isfinite(self.budget_s)
                 and 0.0 < self.budget_s <= MAX_BUDGET_S):
             raise ConfigError(
@@ -111,7 +132,23 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class RunStats:
-    """Counts and times of a run (seconds from the call)."""
+    """Counts and times of a run (seconds from the call).
+
+    Attributes:
+        local_solves: solves finished (every process).
+        converged: solves whose solver passed its own first-order test.
+        stalled: solves that stopped short of it (no merit decrease, iteration limit).
+        feasible: end points passing the nonlinear check.
+        certified: end points passing the certificate (the minima come from these).
+        saddles_escaped: saddles the solves went on downhill from.
+        distinct: distinct certified minima.
+        isolated: those without a flat direction.
+        elapsed_s, time_to_first_s (first certified minimum), maximization_s.
+        dropped: solves that gave no usable point (non-finite, QP failure, exception).
+        worker_failures: worker processes that died.
+        workers: processes that solved.
+
+    """
 
     local_solves: int
     converged: int
@@ -124,6 +161,9 @@ class RunStats:
     dropped: int
     worker_failures: int
     workers: int
+    stalled: int = 0
+    certified: int = 0
+    saddles_escaped: int = 0
 
 
 @dataclass(frozen=True)
@@ -139,6 +179,9 @@ class RunResult:
     stats: RunStats
     stop_reason: str
     warnings: tuple[str, ...]
+    maximum_certificate: Certificate | None = None
+    explore_from: tuple[tuple[str, float], ...] = ()
+    centre_x: FloatArray | None = None
 
 
 ProgressCallback = Callable[[LocalSolve, tuple[Minimum, ...], bool], None]
@@ -150,22 +193,28 @@ class Tally:
 
     solves: int = 0
     converged: int = 0
+    stalled: int = 0
     feasible: int = 0
+    certified: int = 0
+    saddles_escaped: int = 0
     dropped: int = 0
     worker_failures: int = 0
-    first_feasible_s: float | None = None
+    first_certified_s: float | None = None
 
     def count(self, solve: LocalSolve) -> bool:
-        """Count ``solve``; True when it is a feasible minimum (with its flat directions)."""
+        """Count ``solve``; True when it is a certified minimum (with its flat directions)."""
         self.solves += 1
         self.converged += int(solve.converged)
+        self.stalled += int(solve.status in STALLED_STATUSES)
+        self.feasible += int(solve.feasible)
+        self.saddles_escaped += solve.saddle_escapes
         if solve.status in DROPPED_STATUSES:
             self.dropped += 1
-        if not solve.feasible or solve.flat_directions is None:
+        if not solve.certified or solve.flat_directions is None:
             return False
-        self.feasible += 1
-        if self.first_feasible_s is None:
-            self.first_feasible_s = solve.finished_at_s
+        self.certified += 1
+        if self.first_certified_s is None:
+            self.first_certified_s = solve.finished_at_s
         return True
 
 
@@ -189,11 +238,12 @@ class _Run:
         assert solve.flat_directions is not None
         is_new = self.minima.add(Minimum(
             x=solve.x, coordinates=self.problem.coordinates(solve.x), cost=solve.cost,
-            flat_directions=solve.flat_directions, solve_index=solve.index))
+            flat_directions=solve.flat_directions, solve_index=solve.index,
+            kkt_residual=solve.kkt_residual, min_curvature=solve.min_curvature))
         if self.on_solve is not None:
             self.on_solve(solve, self.minima.sorted(), is_new)
 
-    def solve_own(self, solver: SqpSolver, starts: Starts, index: int, deadline: float,
+    def solve_own(self, solver: LocalSolver, starts: Starts, index: int, deadline: float,
                   t0: float, should_stop: Callable[[], bool]) -> None:
         """Solve start ``index`` in this process; a start that raises is dropped and counted."""
         try:
@@ -289,9 +339,10 @@ class Search:
             self._pool.close()
             self._pool = None
 
-    def problem(self, spec: ProblemSpec) -> tuple[Any, SqpSolver]:
-        """Build (or reuse) the problem of a spec and its solver."""
-        return self._problems.get(spec)
+    def problem(self, spec: ProblemSpec, solver: str = 'sqp',
+                sqp: SqpSettings | None = None) -> tuple[Any, LocalSolver]:
+        """Build (or reuse) the problem of a spec and its local solver."""
+        return self._problems.get(spec, solver, sqp)
 
     def run(self, spec: ProblemSpec, config: RunConfig,
             on_solve: ProgressCallback | None = None,
@@ -311,8 +362,9 @@ class Search:
         """
         t0 = time.monotonic()
         deadline = t0 + config.budget_s
-        problem, solver = self.problem(spec)
-        solver.settings = config.sqp
+        problem, solver = self.problem(spec, config.local_solver, config.sqp)
+        origin = problem.with_joints(dict(config.explore_from)) if config.explore_from else \
+            problem.nominal_x
         seed = config.seed if config.seed is not None else \
             int(np.random.default_rng().integers(2 ** 62))
         run = _Run(problem, MinimaSet(config.distinct_threshold, problem.cost_resolution),
@@ -332,14 +384,19 @@ class Search:
             run.request_id = run.pool.new_request()
 
         strategy = strategy_named(config.strategy)
-        centre, local_maximum = strategy.centre(
-            problem, solver, t0 + config.maximization_share * config.budget_s, should_stop)
+        centre, local_maximum, maximum_certificate = strategy.centre(
+            problem, solver, origin, t0 + config.maximization_share * config.budget_s,
+            should_stop)
         maximization_s = time.monotonic() - t0 if local_maximum is not None else None
+        if maximum_certificate is not None and not maximum_certificate.certified:
+            run.warnings.append(f'the local maximum is not certified: '
+                                f'{maximum_certificate.reason}')
         starts = Starts(strategy, centre, config.effective_sigma, seed)
         if run.pool is not None:
             # The caller is slot 0 of ``workers`` interleaved start sequences.
             task = Task(request_id=run.request_id, spec=spec, starts=starts, deadline=deadline,
-                        t0=t0, max_solves=config.max_solves, sqp=config.sqp, stride=workers)
+                        t0=t0, max_solves=config.max_solves, sqp=config.sqp,
+                        local_solver=config.local_solver, stride=workers)
             run.pending = set(run.pool.submit(task, workers - 1))
         own_indices = start_indices(0, workers, config.max_solves)
         while (stop_reason := run.end_reason(deadline, config.max_postures, should_stop)) \
@@ -351,24 +408,20 @@ class Search:
                 break
             run.solve_own(solver, starts, index, deadline, t0, should_stop)
         run.stop_workers()
-        return _result(config.strategy, seed, starts.sigma, run, problem, local_maximum,
-                       time.monotonic() - t0, maximization_s, workers, stop_reason)
-
-
-def _result(strategy: str, seed: int, sigma: float, run: _Run, problem: SearchProblem,
-            local_maximum: SqpResult | None, elapsed_s: float, maximization_s: float | None,
-            workers: int, stop_reason: str) -> RunResult:
-    minima = run.minima.sorted()
-    tally = run.tally
-    stats = RunStats(
-        local_solves=tally.solves, converged=tally.converged, feasible=tally.feasible,
-        distinct=len(minima), isolated=sum(1 for m in minima if m.isolated),
-        elapsed_s=elapsed_s, time_to_first_s=tally.first_feasible_s,
-        maximization_s=maximization_s, dropped=tally.dropped,
-        worker_failures=tally.worker_failures, workers=workers)
-    return RunResult(strategy=strategy, seed=seed, sigma=sigma, minima=minima,
-                     nominal_x=problem.nominal_x, local_maximum=local_maximum, stats=stats,
-                     stop_reason=stop_reason, warnings=tuple(run.warnings))
+        minima = run.minima.sorted()
+        tally = run.tally
+        stats = RunStats(
+            local_solves=tally.solves, converged=tally.converged, feasible=tally.feasible,
+            distinct=len(minima), isolated=sum(1 for m in minima if m.isolated),
+            elapsed_s=time.monotonic() - t0, time_to_first_s=tally.first_certified_s,
+            maximization_s=maximization_s, dropped=tally.dropped,
+            worker_failures=tally.worker_failures, workers=workers, stalled=tally.stalled,
+            certified=tally.certified, saddles_escaped=tally.saddles_escaped)
+        return RunResult(strategy=config.strategy, seed=seed, sigma=starts.sigma, minima=minima,
+                         nominal_x=problem.nominal_x, local_maximum=local_maximum, stats=stats,
+                         stop_reason=stop_reason, warnings=tuple(run.warnings),
+                         maximum_certificate=maximum_certificate,
+                         explore_from=config.explore_from, centre_x=centre)
 
 
 def run_search(spec: ProblemSpec, config: RunConfig, on_solve: ProgressCallback | None = None,

@@ -1,108 +1,177 @@
-"""A trust-region ℓ1-penalty SQP in the style of TrajOpt, with every QP solved by OSQP.
+"""The local solver: a line-search SQP with exact QP steps, stopped on first-order optimality.
 
 The problem (see :class:`SqpProblem`) is
 
-    optimize  f(x)  subject to  h(x) = 0,  g(x) <= 0,  lower <= x <= upper (bounded coordinates)
+    minimize (or maximize)  f(x)
+    subject to  h(x) = 0,   g_k(x) <= 0 for every group k,   lower <= x <= upper (some coordinates)
 
-where x lives on a manifold (a floating base) and steps dx live in its tangent space. Each
-iteration convexifies at x_k and solves the QP over (dx, s⁺, s⁻, t)
+on a manifold (a floating base): steps dx live in the tangent space. An inequality *group* is
+one constraint that may be nonsmooth, such as the signed distance between two convex bodies
+(the minimum over the smooth pieces of their surfaces): its linearization may hold several
+rows, one per piece, and the group's value is the true constraint.
 
-    min  σ ∇f·dx + ½ dxᵀ H dx + μ (Σ s⁺ + Σ s⁻ + Σ t)
-    s.t. h + J_h dx = s⁺ − s⁻,   g + J_g dx <= t,   s⁺, s⁻, t >= 0,
-         max(lower − x, −Δ) <= dx <= min(upper − x, Δ)
+Each iteration at x_k, with B_k ≻ 0 a damped-BFGS model of the Hessian of the Lagrangian
+(initially a multiple of the identity), solves exactly (DAQP by default)
 
-with σ = +1 to minimize and −1 to maximize; H is the problem's positive semidefinite model of the
-cost curvature when minimizing (Gauss–Newton for a sum of squares) and a small multiple of the
-identity when maximizing (a concave model cannot be handed to a convex QP solver, so the cost is
-modelled linearly and the trust region Δ does the rest). The step is accepted when the exact
-merit φ(x) = σ f(x) + μ (‖h(x)‖₁ + ‖max(g(x), 0)‖₁) improves by at least a fraction of what the
-model predicted; Δ grows or shrinks with that ratio; when the model predicts no more progress the
-penalty μ is multiplied until the constraints hold or μ reaches its cap.
+    min_d  ∇f·d + ½ dᵀ B_k d   s.t.  h + J_h d = 0,  g_r + ∇g_r·d <= 0 for every row r,
+                                     max(lower − x, −Δ) <= d <= min(upper − x, Δ)
 
-The QP has a fixed sparsity pattern for a given problem (dense Jacobian blocks, identity blocks
-for bounds and slacks), so one OSQP workspace is set up per problem and reused across iterations
-and local solves with ``update`` and warm starts. :func:`build_qp` is separate from the solve so
-tests can inspect the matrices.
+(Δ = ``max_step``; an ℓ1 elastic version when the linearized rows are inconsistent). Its
+multipliers give the first-order test: the solve has *converged* when
+
+    ‖∇f + J_hᵀν + J_gᵀμ + w‖₂ <= kkt_tolerance · gradient_scale
+
+with the constraints satisfied to ``eq_tolerance`` / ``ineq_tolerance``, and nothing else is
+called converged. The step is globalized by a backtracking line search on the exact ℓ1 merit
+φ(x) = ±f(x) + ρ (‖h‖₁ + Σ_k max(g_k, 0)) with Armijo's test on its directional derivative,
+after projecting each trial onto h = 0 (the problem's :meth:`~SqpProblem.project`: the feet stay
+exactly on their targets, so their curvature never costs a step), and one second-order
+correction (the same QP with the constants shifted by the trial's true constraint values) when
+the full step fails. The penalty ρ follows the multipliers (Powell's rule) and is raised when
+the step's predicted decrease would be negative (Nocedal & Wright, eq. 18.36).
+
+A solve that cannot make the merit decrease any more with the current model asks the problem
+for a *refined* linearization once (``refine='adaptive'``: for robots, the extra smooth pieces of
+the distance groups that are almost in contact), and otherwise stops as ``stalled``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-import logging
 import math
-import signal
 import time
-from typing import Callable, Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
-import numpy.typing as npt
-import osqp
-from scipy import sparse
 
-from mpm_ros.core.errors import ConfigError
+from mpm_ros.core.errors import ConfigError, choices_message
+from mpm_ros.core.kkt import first_order
+from mpm_ros.core.qp import QP_SOLVERS, OsqpSolver, QpProblem, QpSolution, elastic, qp_solver
 from mpm_ros.core.types import FloatArray
 
-PROBE_HESSIAN_SCALE = 1e-3
-logger = logging.getLogger('mpm_ros.sqp')
-OSQP_SIGINT = int(osqp.constant('OSQP_SIGINT'))
-# Solved, solved inaccurate, or out of ADMM iterations: any finite iterate is a usable step
-# direction, because the SQP judges every step by the exact merit before taking it.
-USABLE_STATUSES = (int(osqp.constant('OSQP_SOLVED')), int(osqp.constant('OSQP_SOLVED_INACCURATE')),
-                   int(osqp.constant('OSQP_MAX_ITER_REACHED')))
 Sense = Literal['minimize', 'maximize']
-
-
-@dataclass(frozen=True)
-class Linearization:
-    """Values and first derivatives of the problem at one point.
-
-    ``hessian`` is the minimization model of the cost curvature (PSD), in the tangent space.
-    """
-
-    cost: float
-    gradient: FloatArray
-    hessian: FloatArray | None
-    eq: FloatArray
-    eq_jacobian: FloatArray
-    ineq: FloatArray
-    ineq_jacobian: FloatArray
+SqpStatus = Literal['converged', 'stalled', 'iteration_limit', 'deadline', 'qp_failure',
+                    'nonfinite']
+HessianModel = Literal['bfgs', 'gauss-newton']
+HESSIAN_MODELS: tuple[str, ...] = ('bfgs', 'gauss-newton')
+RefineMode = Literal['adaptive', 'always', 'never']
+REFINE_MODES: tuple[str, ...] = ('adaptive', 'always', 'never')
+IntArray = Any  # numpy int64 arrays (row and group keys)
 
 
 @dataclass(frozen=True)
 class Evaluation:
-    """Values (no derivatives) of the problem at one point, for the merit of a trial step."""
+    """Values at one point: all the merit and the line search need.
 
+    Attributes:
+        x: the point.
+        cost: f(x), in the problem's (scaled) units.
+        eq: h(x).
+        group_keys: a stable id per inequality group present at x (e.g. a collision pair).
+        group_values: each group's true value g_k(x) (<= 0 when satisfied).
+        state: the problem's own cache, for :meth:`SqpProblem.linearize`.
+
+    """
+
+    x: FloatArray
     cost: float
     eq: FloatArray
+    group_keys: IntArray
+    group_values: FloatArray
+    state: Any = None
+
+    @property
+    def violation(self) -> float:
+        """‖h‖₁ + Σ_k max(g_k, 0)."""
+        return float(np.abs(self.eq).sum() + np.maximum(self.group_values, 0.0).sum())
+
+    @property
+    def eq_violation(self) -> float:
+        """‖h‖∞."""
+        return float(np.abs(self.eq).max(initial=0.0))
+
+    @property
+    def ineq_violation(self) -> float:
+        """max(0, max_k g_k)."""
+        return float(max(0.0, self.group_values.max(initial=0.0)))
+
+    @property
+    def finite(self) -> bool:
+        """Every value is finite."""
+        return bool(math.isfinite(self.cost) and np.all(np.isfinite(self.eq))
+                    and np.all(np.isfinite(self.group_values)))
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """First derivatives at one point (and the problem's PSD curvature model of the cost).
+
+    Attributes:
+        evaluation: the values at the point.
+        gradient: ∇f (tangent space).
+        curvature: a PSD model of ∇²f (Gauss–Newton), or None.
+        eq_jacobian: J_h.
+        ineq: the inequality rows g_r(x) (one or more per group).
+        ineq_jacobian: their gradients.
+        ineq_groups: the group key of each row.
+        ineq_keys: a stable id per row (pairs rows of two points for the quasi-Newton update).
+        state: the problem's own record of what the rows are.
+
+    """
+
+    evaluation: Evaluation
+    gradient: FloatArray
+    curvature: FloatArray | None
+    eq_jacobian: FloatArray
     ineq: FloatArray
+    ineq_jacobian: FloatArray
+    ineq_groups: IntArray
+    ineq_keys: IntArray
+    state: Any = None
+
+    @property
+    def x(self) -> FloatArray:
+        """The point."""
+        return self.evaluation.x
+
+    @property
+    def finite(self) -> bool:
+        """Values and derivatives are finite."""
+        arrays = [self.gradient, self.eq_jacobian, self.ineq, self.ineq_jacobian]
+        if self.curvature is not None:
+            arrays.append(self.curvature)
+        return self.evaluation.finite and all(bool(np.all(np.isfinite(a))) for a in arrays)
 
 
 class SqpProblem(Protocol):
-    """What the SQP needs from a problem; rows of ``eq`` and ``ineq`` have a fixed count."""
+    """What the SQP needs from a problem."""
 
     @property
     def tangent_dim(self) -> int:
         """Dimension n of the tangent space (the step dx)."""
 
     @property
-    def eq_dim(self) -> int:
-        """Number of equality constraints."""
-
-    @property
-    def ineq_dim(self) -> int:
-        """Number of inequality rows (unused rows may be padded with g = −1, J = 0)."""
+    def gradient_scale(self) -> float:
+        """The scale of KKT residuals (e.g. ‖∇f‖ at the nominal point), > 0."""
 
     def step_bounds(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Bounds on dx from the variable bounds at x (±inf where unbounded)."""
 
     def integrate(self, x: FloatArray, dx: FloatArray) -> FloatArray:
-        """Return x ⊕ dx."""
+        """Return x ⊕ dx (within the variable bounds)."""
 
-    def linearize(self, x: FloatArray, with_hessian: bool) -> Linearization:
-        """Values, gradient, Jacobians (and cost Hessian model if asked) at x."""
+    def difference(self, x0: FloatArray, x1: FloatArray) -> FloatArray:
+        """Return x1 ⊖ x0 in the tangent space at x0."""
+
+    def project(self, x: FloatArray) -> FloatArray | None:
+        """X moved onto h = 0 (or x itself when there are no equalities); None on failure."""
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x."""
+
+    def linearize(self, evaluation: Evaluation, refine: bool) -> Linearization:
+        """Derivatives at ``evaluation.x``; ``refine`` adds the nonsmooth groups' pieces."""
 
 
 @dataclass(frozen=True)
@@ -110,54 +179,70 @@ class SqpSettings:
     """Tuning of the SQP; the defaults suit costs scaled to O(1) and constraints in metres.
 
     Attributes:
-        max_iterations: cap on convexifications (QP solves) per local solve.
-        trust_radius: initial trust-region half-width Δ on every tangent coordinate.
-        min_trust_radius: below this Δ the solve stops (no further progress possible).
-        max_trust_radius: cap on Δ.
-        penalty: initial ℓ1 penalty weight μ.
-        penalty_growth: factor applied to μ when a converged subproblem still violates.
-        max_penalty: cap on μ.
-        accept_ratio: minimum actual/predicted merit improvement to accept a step.
-        expand_ratio: above this ratio Δ doubles.
-        step_tolerance: a step with ‖dx‖∞ below this counts as converged (tangent units).
-        improvement_tolerance: a predicted merit improvement below this counts as converged.
-        constraint_tolerance: ‖violation‖∞ at which the constraints count as satisfied.
-        regularization: δ added to the Hessian model's diagonal (and the whole model when
-            maximizing), keeps the QP strictly convex.
-        restarts: times a stalled solve resets its trust region before declaring convergence.
-        violation_alarm: when maximizing, an accepted step whose violation exceeds this and
-            grows raises μ.
+        max_iterations: cap on QP steps per solve.
+        kkt_tolerance: first-order test, relative to the problem's gradient scale.
+        eq_tolerance: ‖h‖∞ at which the equalities count as satisfied.
+        ineq_tolerance: max g at which the inequalities count as satisfied (distances are
+            known to the GJK tolerance, 1e-7 m, so this is not tighter).
+        max_step: Δ, the largest change of any tangent coordinate in one step; the box
+            shrinks to what the line search accepted and grows back by doubling.
+        min_step: the smallest box.
+        hessian: 'bfgs' (damped BFGS on the Lagrangian) or 'gauss-newton' (the problem's PSD
+            curvature model of the cost alone, recomputed at every point).
+        initial_hessian: B_0 = this × I for BFGS.
+        max_curvature: BFGS updates implying more curvature than this are skipped.
+        qp_solver: 'daqp' (exact, dense active set) or 'osqp' (ADMM, tight tolerances).
+        refine: 'adaptive' (ask for the groups' pieces once the model stalls), 'always',
+            'never'.
+        armijo: sufficient-decrease fraction of the line search.
+        backtrack: step reduction factor of the line search.
+        max_backtracks: trials per iteration before the solve counts as stalled.
+        initial_penalty: ρ_0 of the merit.
+        elastic_penalty: slack price of the elastic QP, at least 10 ρ.
+        regularization: δ added to the Gauss–Newton model's diagonal.
+
     """
 
-    max_iterations: int = 60
-    trust_radius: float = 0.2
-    min_trust_radius: float = 1e-4
-    max_trust_radius: float = 0.5
-    penalty: float = 20.0
-    penalty_growth: float = 10.0
-    max_penalty: float = 1e5
-    accept_ratio: float = 0.1
-    expand_ratio: float = 0.75
-    step_tolerance: float = 1e-4
-    improvement_tolerance: float = 1e-6
-    constraint_tolerance: float = 5e-4
+    max_iterations: int = 200
+    kkt_tolerance: float = 1e-4
+    eq_tolerance: float = 1e-8
+    ineq_tolerance: float = 1e-6
+    max_step: float = 1.0
+    min_step: float = 1e-3
+    hessian: str = 'bfgs'
+    initial_hessian: float = 0.01
+    max_curvature: float = 1e4
+    qp_solver: str = 'daqp'
+    refine: str = 'adaptive'
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    max_backtracks: int = 12
+    initial_penalty: float = 1.0
+    elastic_penalty: float = 10.0
     regularization: float = 1e-4
-    violation_alarm: float = 1e-3
-    restarts: int = 0
 
     def __post_init__(self) -> None:
-        """Refuse values that would make the solver loop or diverge."""
+        """Refuse values that would make the solver loop, diverge or stop at once."""
         positive = {
-            'max_iterations': self.max_iterations, 'trust_radius': self.trust_radius,
-            'min_trust_radius': self.min_trust_radius, 'penalty': self.penalty,
-            'step_tolerance': self.step_tolerance, 'regularization': self.regularization,
-            'constraint_tolerance': self.constraint_tolerance,
+            'max_iterations': self.max_iterations, 'kkt_tolerance': self.kkt_tolerance,
+            'eq_tolerance': self.eq_tolerance, 'ineq_tolerance': self.ineq_tolerance,
+            'max_step': self.max_step, 'min_step': self.min_step,
+            'initial_hessian': self.initial_hessian, 'max_curvature': self.max_curvature,
+            'max_backtracks': self.max_backtracks, 'initial_penalty': self.initial_penalty,
+            'elastic_penalty': self.elastic_penalty, 'regularization': self.regularization,
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f'SqpSettings.{name} must be finite and > 0, got {value!r}')
-        if self.penalty_growth <= 1:
-            raise ConfigError(f'SqpSettings.penalty_growth must be > 1, got {self.penalty_growth}')
+        if not 0.0 < self.armijo < 0.5:
+            raise ConfigError(f'SqpSettings.armijo must be in (0, 0.5), got {self.armijo!r}')
+        if not 0.0 < self.backtrack < 1.0:
+            raise ConfigError(f'SqpSettings.backtrack must be in (0, 1), got {self.backtrack!r}')
+        for choice, chosen, valid in (('hessian', self.hessian, HESSIAN_MODELS),
+                                      ('qp_solver', self.qp_solver, QP_SOLVERS),
+                                      ('refine', self.refine, REFINE_MODES)):
+            if chosen not in valid:
+                raise ConfigError(choices_message(f'SqpSettings.{choice}', chosen, valid))
 
 
 @dataclass(frozen=True)
@@ -166,343 +251,305 @@ class SqpResult:
 
     Attributes:
         x: the final point.
-        cost: f(x).
-        violation: ‖h(x)‖∞ and ‖max(g(x), 0)‖∞ combined (max).
-        converged: a first-order / step criterion was met with the constraints satisfied.
-        status: 'converged', 'infeasible' (converged at the penalty cap, still violating),
-            'iteration_limit', 'deadline', 'qp_failure' or 'nonfinite'.
-        iterations: number of QPs solved.
-        qp_failures: number of QPs OSQP could not solve.
+        cost: f(x) in the problem's units.
+        status: 'converged' (the first-order test passed), 'stalled' (no step decreases the
+            merit), 'iteration_limit', 'deadline' (cut by the time budget or a cancel),
+            'qp_failure' or 'nonfinite'.
+        iterations: QP steps taken.
+        evaluations: problem evaluations (trial points included).
+        kkt_residual: the last relative first-order residual (with the QP's multipliers).
+        violation: max(‖h‖∞, max g) at x.
+        refined: whether the refined linearization was in use at the end.
         elapsed_s: wall-clock time of the solve, seconds.
+        hessian: the final quasi-Newton matrix (to warm-start a nearby solve), or None.
+
     """
 
     x: FloatArray
     cost: float
-    violation: float
-    converged: bool
-    status: str
+    status: SqpStatus
     iterations: int
-    qp_failures: int
+    evaluations: int
+    kkt_residual: float
+    violation: float
+    refined: bool
     elapsed_s: float
+    hessian: FloatArray | None = None
+
+    @property
+    def converged(self) -> bool:
+        """The first-order test passed."""
+        return self.status == 'converged'
 
 
-@dataclass(frozen=True)
-class QpMatrices:
-    """One QP in OSQP form: minimize ½ zᵀPz + qᵀz subject to l <= Az <= u (dense copies)."""
+def build_qp(lin: Linearization, hessian: FloatArray, step_lower: FloatArray,
+             step_upper: FloatArray, max_step: float, sign: float = 1.0) -> QpProblem:
+    """The QP of one iteration (module docstring); ``sign`` −1 maximizes."""
+    lower = np.maximum(step_lower, -max_step)
+    upper = np.minimum(step_upper, max_step)
+    return QpProblem(P=hessian, c=sign * lin.gradient, A_eq=lin.eq_jacobian,
+                     b_eq=-lin.evaluation.eq, A_in=lin.ineq_jacobian, b_in=-lin.ineq,
+                     lower=lower, upper=upper)
 
-    P: FloatArray
-    q: FloatArray
-    A: FloatArray
-    lower: FloatArray
-    upper: FloatArray
+
+def lagrangian_gradient(lin: Linearization, sign: float, eq_multipliers: FloatArray,
+                        row_multipliers: dict[int, float]) -> FloatArray:
+    """±∇f + J_hᵀν + Σ_r μ_r ∇g_r over the rows of ``lin`` whose key has a multiplier."""
+    grad = sign * lin.gradient + lin.eq_jacobian.T @ eq_multipliers
+    if row_multipliers:
+        for row, key in enumerate(lin.ineq_keys):
+            mu = row_multipliers.get(int(key))
+            if mu is not None:
+                grad = grad + mu * lin.ineq_jacobian[row]
+    return grad
 
 
-def build_qp(
-    lin: Linearization,
-    step_lower: FloatArray,
-    step_upper: FloatArray,
-    trust_radius: float,
-    penalty: float,
-    sense: Sense,
-    regularization: float,
-    hessian_scale: float = 1.0,
-) -> QpMatrices:
-    """Convexify at one point: the QP of the module docstring, as dense matrices.
+def damped_bfgs(B: FloatArray, s: FloatArray, y: FloatArray,
+                max_curvature: float = math.inf) -> FloatArray:
+    """Powell's damped BFGS update of B with the step s and gradient change y (stays ≻ 0).
 
-    Variable order z = [dx (n), s⁺ (m_e), s⁻ (m_e), t (m_i)]; row order: equalities,
-    inequalities, step bounds (n), slack non-negativity (2 m_e + m_i).
+    An update whose curvature estimate yᵀy / sᵀy exceeds ``max_curvature`` is skipped: across a
+    kink of the cost (a change of the active contact rows, a jump of nearest points) the
+    gradient difference says nothing about the curvature, and would leave B ill-conditioned.
     """
-    n = lin.gradient.shape[0]
-    m_e = lin.eq.shape[0]
-    m_i = lin.ineq.shape[0]
-    n_slack = 2 * m_e + m_i
-    n_z = n + n_slack
-    P = np.zeros((n_z, n_z))
-    if sense == 'minimize':
-        if lin.hessian is None:
-            raise ValueError('minimization needs the Hessian model')
-        P[:n, :n] = hessian_scale * lin.hessian
-    P[np.arange(n), np.arange(n)] += regularization
-    sign = 1.0 if sense == 'minimize' else -1.0
-    q = np.concatenate([sign * lin.gradient, np.full(n_slack, penalty)])
-    A = np.zeros((m_e + m_i + n + n_slack, n_z))
-    A[:m_e, :n] = lin.eq_jacobian
-    A[:m_e, n:n + m_e] = -np.eye(m_e)
-    A[:m_e, n + m_e:n + 2 * m_e] = np.eye(m_e)
-    A[m_e:m_e + m_i, :n] = lin.ineq_jacobian
-    A[m_e:m_e + m_i, n + 2 * m_e:] = -np.eye(m_i)
-    A[m_e + m_i:, :] = np.eye(n_z)
-    lower = np.concatenate([
-        -lin.eq, np.full(m_i, -np.inf),
-        np.maximum(step_lower, -trust_radius), np.zeros(n_slack)])
-    upper = np.concatenate([
-        -lin.eq, -lin.ineq,
-        np.minimum(step_upper, trust_radius), np.full(n_slack, np.inf)])
-    return QpMatrices(P=P, q=q, A=A, lower=lower, upper=upper)
+    Bs = B @ s
+    sBs = float(s @ Bs)
+    if not sBs > 1e-16:
+        return B
+    sy = float(s @ y)
+    if sy > 0.0 and float(y @ y) > max_curvature * sy:
+        return B
+    if sy < 0.2 * sBs:
+        theta = 0.8 * sBs / (sBs - sy)
+        y = theta * y + (1.0 - theta) * Bs
+        sy = float(s @ y)
+    return B - np.outer(Bs, Bs) / sBs + np.outer(y, y) / sy
 
 
-class _OsqpWorkspace:
-    """One OSQP workspace for a fixed QP shape, reused through ``update`` and warm starts."""
-
-    def __init__(self, n: int, m_e: int, m_i: int) -> None:
-        n_slack = 2 * m_e + m_i
-        n_z = n + n_slack
-        p_mask = np.zeros((n_z, n_z), dtype=bool)
-        p_mask[np.triu_indices(n)] = True
-        p_mask[np.arange(n_z), np.arange(n_z)] = True
-        a_mask = np.zeros((m_e + m_i + n + n_slack, n_z), dtype=bool)
-        a_mask[:m_e + m_i, :n] = True
-        a_mask[:m_e, n:n + 2 * m_e] = np.concatenate([np.eye(m_e), np.eye(m_e)], axis=1) > 0
-        a_mask[m_e:m_e + m_i, n + 2 * m_e:] = np.eye(m_i) > 0
-        a_mask[m_e + m_i:, :] = np.eye(n_z) > 0
-        self._p_pattern = sparse.csc_matrix(p_mask.astype(float))
-        self._a_pattern = sparse.csc_matrix(a_mask.astype(float))
-        self._p_index = _csc_positions(self._p_pattern)
-        self._a_index = _csc_positions(self._a_pattern)
-        self._solver: osqp.OSQP | None = None
-        # Loose ADMM tolerances suffice: the SQP's ratio test judges every step on the exact
-        # merit, and a step's bound violations are projected away by ``integrate``.
-
-    def solve(self, qp: QpMatrices, warm_x: FloatArray | None) -> FloatArray | None:
-        """Solve one QP; None when OSQP fails or returns non-finite values."""
-        px = qp.P[self._p_index]
-        ax = qp.A[self._a_index]
-        lower = np.maximum(qp.lower, -osqp.constant('OSQP_INFTY'))
-        upper = np.minimum(qp.upper, osqp.constant('OSQP_INFTY'))
-        if not (np.all(lower <= upper) and np.all(np.isfinite(qp.q))
-                and np.all(np.isfinite(px)) and np.all(np.isfinite(ax))):
-            # OSQP would refuse the data (and print to stdout): count it as a failed QP.
-            logger.debug('QP data refused: l > u in rows %s, finite q/P/A: %s/%s/%s',
-                         np.flatnonzero(~(lower <= upper))[:5], np.all(np.isfinite(qp.q)),
-                         np.all(np.isfinite(px)), np.all(np.isfinite(ax)))
-            return None
-        if self._solver is None:
-            p_mat = sparse.csc_matrix(
-                (px, self._p_pattern.indices, self._p_pattern.indptr), shape=qp.P.shape)
-            a_mat = sparse.csc_matrix(
-                (ax, self._a_pattern.indices, self._a_pattern.indptr), shape=qp.A.shape)
-            self._solver = osqp.OSQP()
-            self._solver.setup(
-                P=p_mat, q=qp.q, A=a_mat, l=lower, u=upper, verbose=False, polishing=True,
-                eps_abs=1e-3, eps_rel=1e-3, max_iter=500, warm_starting=True,
-                adaptive_rho=True, rho=1.0,
-                adaptive_rho_interval=25)  # a fixed interval: the default is timing-based
-        else:
-            self._solver.update(q=qp.q, l=lower, u=upper, Px=px, Ax=ax)
-        if warm_x is not None:
-            self._solver.warm_start(x=warm_x)
-        else:
-            # A fresh local solve must not depend on the previous one (reproducible seeds).
-            self._solver.update_settings(rho=1.0)
-            self._solver.warm_start(x=np.zeros(qp.q.shape[0]), y=np.zeros(qp.lower.shape[0]))
-        result = self._solver.solve(raise_error=False)
-        if result.info.status_val == OSQP_SIGINT:
-            # OSQP installs its own SIGINT handler during a solve and swallows Ctrl-C: hand the
-            # interrupt back to Python so the program (CLI, node, worker) sees it.
-            signal.raise_signal(signal.SIGINT)
-            return None
-        if result.info.status_val not in USABLE_STATUSES or result.x is None:
-            return None
-        z = np.asarray(result.x, dtype=float)
-        if not np.all(np.isfinite(z)):
-            return None
-        return z
+def group_model(lin: Linearization, rows: FloatArray) -> dict[int, float]:
+    """Each group's model value: the largest of its rows (pieces)."""
+    model: dict[int, float] = {}
+    for key, value in zip(lin.ineq_groups, rows):
+        key = int(key)
+        if value > model.get(key, -math.inf):
+            model[key] = float(value)
+    return model
 
 
-def _csc_positions(pattern: sparse.csc_matrix) -> tuple[npt.NDArray[np.intp], ...]:
-    """Dense (row, col) indices of a CSC pattern's entries, in storage order."""
-    cols = np.repeat(np.arange(pattern.shape[1]), np.diff(pattern.indptr))
-    return (pattern.indices.astype(np.intp), cols.astype(np.intp))
+@dataclass
+class _Step:
+    """What one QP step knows, for the line search."""
 
-
-def _violation(eq: FloatArray, ineq: FloatArray) -> float:
-    worst_eq = float(np.max(np.abs(eq))) if eq.size else 0.0
-    worst_ineq = float(np.max(ineq)) if ineq.size else 0.0
-    return max(worst_eq, worst_ineq, 0.0)
-
-
-def _penalty_sum(eq: FloatArray, ineq: FloatArray) -> float:
-    return float(np.sum(np.abs(eq)) + np.sum(np.maximum(ineq, 0.0)))
+    lin: Linearization
+    hessian: FloatArray
+    qp: QpProblem
+    solution: QpSolution
+    model_groups: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass
 class SqpSolver:
-    """Minimizes or maximizes one problem from many starts, reusing one OSQP workspace."""
+    """Minimizes or maximizes one problem from many starts (module docstring)."""
 
     problem: SqpProblem
     settings: SqpSettings = field(default_factory=SqpSettings)
 
     def __post_init__(self) -> None:
-        """Set up the workspace for the problem's fixed QP shape."""
-        self._workspace = _OsqpWorkspace(
-            self.problem.tangent_dim, self.problem.eq_dim, self.problem.ineq_dim)
+        """Pick the QP backend."""
+        self._qp = qp_solver(self.settings.qp_solver)
+        self._qp_name = self.settings.qp_solver
 
-    def solve(
-        self,
-        x0: FloatArray,
-        sense: Sense = 'minimize',
-        deadline: float | None = None,
-        should_stop: Callable[[], bool] | None = None,
-    ) -> SqpResult:
+    def _solve_qp(self, qp: QpProblem, penalty: float) -> tuple[QpSolution, bool]:
+        """The QP's solution, elastic when its rows are inconsistent; (solution, elastic)."""
+        if self._qp_name != self.settings.qp_solver:
+            self._qp = qp_solver(self.settings.qp_solver)
+            self._qp_name = self.settings.qp_solver
+        solution = self._qp.solve(qp)
+        if solution.solved:
+            return solution, False
+        soft = elastic(qp, max(self.settings.elastic_penalty, 10.0 * penalty))
+        relaxed = self._qp.solve(soft.qp)
+        if not relaxed.solved and not isinstance(self._qp, OsqpSolver):
+            # An ill-conditioned elastic QP can defeat the active-set solver: ADMM still copes.
+            relaxed = OsqpSolver().solve(soft.qp)
+        return soft.step(relaxed), True
+
+    def solve(self, x0: FloatArray, sense: Sense = 'minimize', deadline: float | None = None,
+              should_stop: Callable[[], bool] | None = None,
+              hessian: FloatArray | None = None) -> SqpResult:
         """Run the SQP from x0, cut short at ``deadline`` (monotonic clock) or ``should_stop``.
+
+        ``hessian`` warm-starts the quasi-Newton matrix (e.g. a nearby solve's).
 
         Raises:
             ConfigError: when ``sense`` is not 'minimize' or 'maximize'.
 
         """
         if sense not in ('minimize', 'maximize'):
-            raise ConfigError(f"unknown sense {sense!r}; valid: 'maximize', 'minimize'")
+            raise ConfigError(choices_message('sense', sense, ('maximize', 'minimize')))
         start = time.monotonic()
-        s = self.settings
+        problem, s = self.problem, self.settings
         sign = 1.0 if sense == 'minimize' else -1.0
-        x = np.array(x0, dtype=float)
-        radius = s.trust_radius
-        penalty = s.penalty
-        iterations = 0
-        qp_failures = 0
-        status = 'iteration_limit'
-        warm: FloatArray | None = None
-        # Shrinks the curvature model where the true cost curves downward (starts near a
-        # maximum): a Gauss-Newton model there is far too pessimistic and would crawl.
-        hessian_scale = 1.0
-        restarts_left = s.restarts
-        lin = self.problem.linearize(x, with_hessian=sense == 'minimize')
-        if not _finite_linearization(lin):
-            return self._result(x, lin.cost, np.inf, False, 'nonfinite', 0, 0, start)
-        merit = sign * lin.cost + penalty * _penalty_sum(lin.eq, lin.ineq)
-        previous_violation = _violation(lin.eq, lin.ineq)
-        while iterations < s.max_iterations:
+        use_curvature = s.hessian == 'gauss-newton' and sense == 'minimize'
+        refined = s.refine == 'always'
+        evaluations = 0
+        n = problem.tangent_dim
+        scale = problem.gradient_scale
+        bfgs = s.initial_hessian * np.eye(n) if hessian is None else np.array(hessian)
+
+        def result(lin: Linearization, status: SqpStatus, iterations: int,
+                   kkt: float) -> SqpResult:
+            ev = lin.evaluation
+            return SqpResult(x=ev.x, cost=float(ev.cost), status=status, iterations=iterations,
+                             evaluations=evaluations, kkt_residual=float(kkt),
+                             violation=max(ev.eq_violation, ev.ineq_violation),
+                             refined=refined, elapsed_s=time.monotonic() - start,
+                             hessian=None if use_curvature else bfgs)
+
+        projected = problem.project(np.array(x0, dtype=float))
+        x = projected if projected is not None else np.array(x0, dtype=float)
+        ev = problem.evaluate(x)
+        evaluations += 1
+        lin = problem.linearize(ev, refined)
+        if not lin.finite:
+            return result(lin, 'nonfinite', 0, math.inf)
+        penalty = s.initial_penalty
+        box = s.max_step
+        kkt = math.inf
+        status: SqpStatus = 'iteration_limit'
+        iteration = 0
+        while iteration < s.max_iterations:
             if (deadline is not None and time.monotonic() >= deadline) or \
                     (should_stop is not None and should_stop()):
                 status = 'deadline'
                 break
-            step_lower, step_upper = self.problem.step_bounds(x)
-            qp = build_qp(lin, step_lower, step_upper, radius, penalty, sense, s.regularization,
-                          hessian_scale)
-            z = self._workspace.solve(qp, warm)
-            iterations += 1
-            if z is None:
-                qp_failures += 1
-                warm = None
-                radius *= 0.5
-                if radius < s.min_trust_radius or qp_failures >= 5:
-                    status = 'qp_failure'
-                    break
-                continue
-            warm = z
-            n = lin.gradient.shape[0]
-            dx = z[:n]
-            model_merit = (
-                sign * lin.cost + float(qp.q[:n] @ dx) + 0.5 * float(dx @ qp.P[:n, :n] @ dx)
-                + penalty * _penalty_sum(lin.eq + lin.eq_jacobian @ dx,
-                                         lin.ineq + lin.ineq_jacobian @ dx))
-            predicted = merit - model_merit
-            step_norm = float(np.max(np.abs(dx))) if n else 0.0
-            if predicted <= s.improvement_tolerance * (1.0 + abs(merit)) or \
-                    step_norm < s.step_tolerance:
-                if hessian_scale > PROBE_HESSIAN_SCALE and sense == 'minimize':
-                    # A Gauss-Newton model hides descent near a maximum (its steps vanish where
-                    # the true curvature is negative): check with a nearly linear model first.
-                    hessian_scale = PROBE_HESSIAN_SCALE
-                    continue
-                # The model sees no progress at this penalty: done, or raise the penalty.
-                if _violation(lin.eq, lin.ineq) <= s.constraint_tolerance:
-                    if restarts_left and radius < s.trust_radius:
-                        # A trust region shrunk by noisy rejections can stall short of the
-                        # minimum: one fresh start from here confirms or moves on.
-                        restarts_left -= 1
-                        radius = s.trust_radius
-                        hessian_scale = 1.0
-                        continue
-                    status = 'converged'
-                    break
-                if penalty >= s.max_penalty:
-                    status = 'infeasible'
-                    break
-                penalty = min(penalty * s.penalty_growth, s.max_penalty)
-                merit = sign * lin.cost + penalty * _penalty_sum(lin.eq, lin.ineq)
-                radius = max(radius, s.trust_radius)
-                continue
-            x_trial = self.problem.integrate(x, dx)
-            trial = self.problem.evaluate(x_trial)
-            trial_merit = sign * trial.cost + penalty * _penalty_sum(trial.eq, trial.ineq)
-            ratio = (merit - trial_merit) / predicted if math.isfinite(trial_merit) else -1.0
-            if ratio < s.expand_ratio and lin.eq.size:
-                corrected = self._second_order_correction(lin, x_trial, trial)
-                if corrected is not None:
-                    x_soc, soc = corrected
-                    soc_merit = sign * soc.cost + penalty * _penalty_sum(soc.eq, soc.ineq)
-                    if math.isfinite(soc_merit) and soc_merit < trial_merit:
-                        x_trial, trial_merit = x_soc, soc_merit
-                        ratio = (merit - trial_merit) / predicted
-            if ratio >= s.accept_ratio:
-                x = x_trial
-                if ratio > 2.0 and step_norm < 0.5 * radius:
-                    hessian_scale = max(hessian_scale * 0.1, 1e-4)
-                elif ratio < 0.5:
-                    hessian_scale = min(hessian_scale * 10.0, 1.0)
-                lin = self.problem.linearize(x, with_hessian=sense == 'minimize')
-                if not _finite_linearization(lin):
-                    return self._result(x, lin.cost, np.inf, False, 'nonfinite',
-                                        iterations, qp_failures, start)
-                violation = _violation(lin.eq, lin.ineq)
-                if sense == 'maximize' and penalty < s.max_penalty and \
-                        violation > max(previous_violation, s.violation_alarm):
-                    # The cost is buying constraint violation (typical when maximizing): the
-                    # penalty is below the multipliers, so raise it before drifting further.
-                    penalty = min(penalty * s.penalty_growth, s.max_penalty)
-                previous_violation = violation
-                merit = sign * lin.cost + penalty * _penalty_sum(lin.eq, lin.ineq)
-                if ratio >= s.expand_ratio:
-                    radius = min(2.0 * radius, s.max_trust_radius)
+            iteration += 1
+            if use_curvature and lin.curvature is not None:
+                hessian = lin.curvature + s.regularization * np.eye(n)
             else:
-                hessian_scale = min(hessian_scale * 10.0, 1.0)
-                radius *= 0.35
-                if radius < s.min_trust_radius:
-                    feasible = _violation(lin.eq, lin.ineq) <= s.constraint_tolerance
-                    if feasible and restarts_left:
-                        restarts_left -= 1
-                        radius = s.trust_radius
-                        hessian_scale = 1.0
-                        continue
-                    status = 'converged' if feasible else 'infeasible'
-                    break
-        violation = _violation(lin.eq, lin.ineq)
-        converged = status == 'converged'
-        return self._result(x, lin.cost, violation, converged, status, iterations, qp_failures,
-                            start)
-
-    def _second_order_correction(self, lin: Linearization, x_trial: FloatArray,
-                                 trial: Evaluation) -> tuple[FloatArray, Evaluation] | None:
-        """Pull a trial point back onto the equalities: dc = −J_hᵀ (J_h J_hᵀ)⁻¹ h(x_trial).
-
-        Curved equality constraints (feet at the end of long kinematic chains) make the merit
-        reject steps the model liked (the Maratos effect); one min-norm Gauss–Newton correction
-        with the Jacobian already at hand removes the second-order error for one evaluation.
-        """
-        jac = lin.eq_jacobian
-        gram = jac @ jac.T
-        gram[np.diag_indices_from(gram)] += 1e-10
-        try:
-            correction = -jac.T @ np.linalg.solve(gram, trial.eq)
-        except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(correction)):
-            return None
-        x_soc = self.problem.integrate(x_trial, correction)
-        return x_soc, self.problem.evaluate(x_soc)
+                hessian = bfgs
+            step_lower, step_upper = problem.step_bounds(lin.x)
+            qp = build_qp(lin, hessian, step_lower, step_upper, box, sign)
+            solution, _ = self._solve_qp(qp, penalty)
+            if not solution.solved:
+                status = 'qp_failure'
+                break
+            d = solution.x
+            kkt = self._kkt(lin, qp, solution, sign, step_lower, step_upper) / scale
+            ev = lin.evaluation
+            if kkt <= s.kkt_tolerance and ev.eq_violation <= s.eq_tolerance and \
+                    ev.ineq_violation <= s.ineq_tolerance:
+                status = 'converged'
+                break
+            row_mu = {int(k): float(m) for k, m in zip(lin.ineq_keys,
+                                                       solution.ineq_multipliers) if m > 0.0}
+            largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
+            largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
+            penalty = max(1.1 * largest, 0.5 * (penalty + 1.1 * largest))
+            step = _Step(lin, hessian, qp, solution)
+            step.model_groups = group_model(lin, lin.ineq + lin.ineq_jacobian @ d)
+            model_violation = float(np.abs(ev.eq + lin.eq_jacobian @ d).sum()) + \
+                sum(max(v, 0.0) for v in step.model_groups.values())
+            removed = ev.violation - model_violation
+            quadratic = qp.objective(d)
+            if removed > 0.0 and penalty * removed - quadratic < 0.5 * penalty * removed:
+                penalty = max(penalty, 2.0 * quadratic / removed)
+            accepted, tried, alpha = self._line_search(step, sign, penalty, removed)
+            evaluations += tried
+            # The step box follows the line search: what was accepted is where the model holds.
+            longest = float(np.max(np.abs(d), initial=0.0))
+            if accepted is not None and alpha >= 1.0 and longest >= 0.5 * box:
+                box = min(s.max_step, 2.0 * box)
+            elif accepted is not None and alpha < 1.0:
+                box = max(s.min_step, alpha * longest)
+            if accepted is None:
+                if s.refine == 'adaptive' and not refined:
+                    refined = True
+                    lin = problem.linearize(lin.evaluation, True)
+                    continue
+                # No step helps: the point may still be stationary with better multipliers
+                # than this QP's (its step is where the model, not the problem, points).
+                best = first_order(lin, sign, step_lower, step_upper, s.ineq_tolerance * 10)[0]
+                kkt = best / scale
+                status = 'converged' if kkt <= s.kkt_tolerance and \
+                    ev.eq_violation <= s.eq_tolerance and \
+                    ev.ineq_violation <= s.ineq_tolerance else 'stalled'
+                break
+            new_lin = problem.linearize(accepted, refined)
+            if not new_lin.finite:
+                return result(new_lin, 'nonfinite', iteration, kkt)
+            if not use_curvature:
+                y = lagrangian_gradient(new_lin, sign, solution.eq_multipliers, row_mu) - \
+                    lagrangian_gradient(lin, sign, solution.eq_multipliers, row_mu)
+                bfgs = damped_bfgs(bfgs, problem.difference(lin.x, new_lin.x), y,
+                                   s.max_curvature)
+            lin = new_lin
+        return result(lin, status, iteration, kkt)
 
     @staticmethod
-    def _result(x: FloatArray, cost: float, violation: float, converged: bool, status: str,
-                iterations: int, qp_failures: int, start: float) -> SqpResult:
-        return SqpResult(x=x, cost=float(cost), violation=float(violation), converged=converged,
-                         status=status, iterations=iterations, qp_failures=qp_failures,
-                         elapsed_s=time.monotonic() - start)
+    def _kkt(lin: Linearization, qp: QpProblem, solution: QpSolution, sign: float,
+             step_lower: FloatArray, step_upper: FloatArray) -> float:
+        """‖∇L‖₂ with the QP's multipliers; bound multipliers of the step box alone dropped."""
+        d, w = solution.x, solution.bound_multipliers
+        at_box = ((d >= qp.upper - 1e-12) & (qp.upper < step_upper)) | \
+            ((d <= qp.lower + 1e-12) & (qp.lower > step_lower))
+        residual = sign * lin.gradient + lin.eq_jacobian.T @ solution.eq_multipliers + \
+            lin.ineq_jacobian.T @ solution.ineq_multipliers + np.where(at_box, 0.0, w)
+        return float(np.linalg.norm(residual))
+
+    def _merit(self, ev: Evaluation, sign: float, penalty: float) -> float:
+        if not ev.finite:
+            return math.inf
+        return sign * ev.cost + penalty * ev.violation
+
+    def _trial(self, x: FloatArray, dx: FloatArray) -> Evaluation | None:
+        moved = self.problem.project(self.problem.integrate(x, dx))
+        return None if moved is None else self.problem.evaluate(moved)
+
+    def _line_search(self, step: _Step, sign: float, penalty: float,
+                     removed: float) -> tuple[Evaluation | None, int, float]:
+        """Backtrack on the merit from the full step, with one second-order correction.
+
+        Returns the accepted evaluation (None if none), the trials made and the step length.
+        """
+        s = self.settings
+        lin, d = step.lin, step.solution.x
+        merit = self._merit(lin.evaluation, sign, penalty)
+        slope = sign * float(lin.gradient @ d) - penalty * removed
+        if not slope < 0.0:
+            slope = -1e-12
+        alpha, tried = 1.0, 0
+        for attempt in range(s.max_backtracks):
+            trial = self._trial(lin.x, alpha * d)
+            tried += 1
+            if trial is not None and \
+                    self._merit(trial, sign, penalty) <= merit + s.armijo * alpha * slope:
+                return trial, tried, alpha
+            if attempt == 0 and trial is not None and trial.finite and \
+                    trial.violation > lin.evaluation.violation:
+                corrected = self._second_order_correction(step, trial, penalty)
+                if corrected is not None:
+                    soc = self._trial(lin.x, corrected)
+                    tried += 1
+                    if soc is not None and \
+                            self._merit(soc, sign, penalty) <= merit + s.armijo * slope:
+                        return soc, tried, 1.0
+            alpha *= s.backtrack
+        return None, tried, 0.0
+
+    def _second_order_correction(self, step: _Step, trial: Evaluation,
+                                 penalty: float) -> FloatArray | None:
+        """The QP again, every row of a group shifted by the group's model error at the trial."""
+        truth = dict(zip((int(k) for k in trial.group_keys), trial.group_values))
+        shift = {k: truth[k] - v for k, v in step.model_groups.items() if k in truth}
+        offsets = np.array([shift.get(int(k), 0.0) for k in step.lin.ineq_groups])
+        qp = step.qp
+        corrected = QpProblem(qp.P, qp.c, qp.A_eq, qp.b_eq, qp.A_in, qp.b_in - offsets,
+                              qp.lower, qp.upper)
+        solution, _ = self._solve_qp(corrected, penalty)
+        return solution.x if solution.solved else None
 
 
-def _finite_linearization(lin: Linearization) -> bool:
-    return bool(
-        math.isfinite(lin.cost) and np.all(np.isfinite(lin.gradient))
-        and np.all(np.isfinite(lin.eq)) and np.all(np.isfinite(lin.ineq))
-        and np.all(np.isfinite(lin.eq_jacobian)) and np.all(np.isfinite(lin.ineq_jacobian))
-        and (lin.hessian is None or np.all(np.isfinite(lin.hessian))))
+__all__ = ['Evaluation', 'HESSIAN_MODELS', 'Linearization', 'REFINE_MODES', 'SqpProblem',
+           'SqpResult', 'SqpSettings', 'SqpSolver', 'build_qp', 'damped_bfgs',
+           'lagrangian_gradient']

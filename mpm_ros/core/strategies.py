@@ -8,15 +8,22 @@ solve i minimizes from.
 * :class:`NominalSampling` (``nominal``): centre x₀, start i is x₀ + N(0, σ²I) (σ = 20°);
 * :class:`UniformSampling` (``uniform``): start i is uniform within the joint limits.
 
-Starts are reproducible: start i draws from ``numpy.random.default_rng([seed, i])``, whichever
-process solves it, so with a solve-count limit the same seed gives the same set of local solves.
-:func:`local_solve` is one minimization from start i, checked with the nonlinear functions.
-The run loop is :mod:`mpm_ros.core.search`; the worker processes are :mod:`mpm_ros.core.workers`.
+The centre is found from an *origin*: the nominal posture, or the posture an operator asked
+for more of (``RunConfig.explore_from``): nominal sampling then draws around it, Max-σ-Min
+maximizes from it. Starts are reproducible: start i draws from
+``numpy.random.default_rng([seed, i])``, whichever process solves it, so with a solve-count
+limit the same seed gives the same set of local solves.
+
+:func:`local_solve` is one minimization from start i, by the project's SQP or the SLSQP
+reference, and the certificate of its end point (:mod:`mpm_ros.core.certificate`); a solve that
+ends at a saddle goes on downhill along the certificate's direction of negative curvature (at
+most ``SADDLE_ESCAPES`` times). The run loop is :mod:`mpm_ros.core.search`; the worker processes
+are :mod:`mpm_ros.core.workers`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 import math
 import time
@@ -24,13 +31,42 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
+from mpm_ros.core.certificate import CertifiableProblem, Certificate, certify
 from mpm_ros.core.errors import ConfigError, choices_message
-from mpm_ros.core.sqp import SqpProblem, SqpResult, SqpSolver
+from mpm_ros.core.slsqp import SlsqpSolver
+from mpm_ros.core.sqp import Sense, SqpResult, SqpSettings, SqpSolver
 from mpm_ros.core.types import FloatArray
 
+LOCAL_SOLVERS: tuple[str, ...] = ('sqp', 'slsqp')
+SADDLE_ESCAPES = 2
+SADDLE_STEP = 0.05  # rad along the direction of negative curvature, before minimizing again
 
-class SearchProblem(SqpProblem, Protocol):
-    """What a strategy needs beyond the SQP protocol."""
+
+class LocalSolver(Protocol):
+    """A local solver: the project's SQP or the SLSQP reference."""
+
+    def solve(self, x0: FloatArray, sense: Sense = 'minimize', deadline: float | None = None,
+              should_stop: Callable[[], bool] | None = None,
+              hessian: FloatArray | None = None) -> SqpResult:
+        """Minimize (or maximize) from x0 (``hessian``: a quasi-Newton warm start, if used)."""
+
+
+def local_solver(problem: object, name: str, sqp: SqpSettings) -> LocalSolver:
+    """The local solver called ``name`` (one of :data:`LOCAL_SOLVERS`) on ``problem``.
+
+    Raises:
+        ConfigError: for an unknown name.
+
+    """
+    if name == 'sqp':
+        return SqpSolver(problem, sqp)  # type: ignore[arg-type]
+    if name == 'slsqp':
+        return SlsqpSolver(problem)  # type: ignore[arg-type]
+    raise ConfigError(choices_message('local solver', name, LOCAL_SOLVERS))
+
+
+class SearchProblem(CertifiableProblem, Protocol):
+    """What a strategy needs beyond the SQP and certificate protocols."""
 
     warnings: list[str]
     cost_resolution: float
@@ -51,11 +87,8 @@ class SearchProblem(SqpProblem, Protocol):
     def sample_uniform(self, rng: np.random.Generator) -> FloatArray:
         """A uniform sample within the bounds."""
 
-    def is_feasible(self, x: FloatArray) -> bool:
-        """Nonlinear feasibility check of a final point."""
-
-    def flat_directions(self, x: FloatArray) -> FloatArray:
-        """Flat valley directions at a minimum, in compared coordinates."""
+    def with_joints(self, joints: Mapping[str, float]) -> FloatArray:
+        """The nominal point with the named coordinates set (InvalidInputError if unknown)."""
 
 
 class Strategy(Protocol):
@@ -64,9 +97,10 @@ class Strategy(Protocol):
     name: ClassVar[str]
     default_sigma_deg: ClassVar[float]
 
-    def centre(self, problem: SearchProblem, solver: SqpSolver, deadline: float,
-               should_stop: Callable[[], bool]) -> tuple[FloatArray, SqpResult | None]:
-        """The centre of the starts, and the local maximum when one was sought."""
+    def centre(self, problem: SearchProblem, solver: LocalSolver, origin: FloatArray,
+               deadline: float, should_stop: Callable[[], bool],
+               ) -> tuple[FloatArray, SqpResult | None, Certificate | None]:
+        """The centre of the starts; the local maximum and its certificate when one was sought."""
 
     def start(self, problem: SearchProblem, centre: FloatArray, sigma: float,
               rng: np.random.Generator) -> FloatArray:
@@ -80,13 +114,17 @@ class MaxSigmaMin:
     name: ClassVar[str] = 'mpm'
     default_sigma_deg: ClassVar[float] = 5.0
 
-    def centre(self, problem: SearchProblem, solver: SqpSolver, deadline: float,
-               should_stop: Callable[[], bool]) -> tuple[FloatArray, SqpResult | None]:
-        """The local maximum x̃ reached from x₀ by ``deadline`` (x₀ if it is not finite)."""
-        maximum = solver.solve(problem.nominal_x, 'maximize', deadline=deadline,
-                               should_stop=should_stop)
-        centre = maximum.x if np.all(np.isfinite(maximum.x)) else problem.nominal_x
-        return centre, maximum
+    def centre(self, problem: SearchProblem, solver: LocalSolver, origin: FloatArray,
+               deadline: float, should_stop: Callable[[], bool],
+               ) -> tuple[FloatArray, SqpResult | None, Certificate | None]:
+        """The local maximum x̃ reached from the origin by ``deadline``, certified.
+
+        The origin itself when the maximization gives no finite point.
+        """
+        maximum = solver.solve(origin, 'maximize', deadline=deadline, should_stop=should_stop)
+        if not np.all(np.isfinite(maximum.x)):
+            return origin, maximum, None
+        return maximum.x, maximum, certify(problem, maximum.x, 'maximize')
 
     def start(self, problem: SearchProblem, centre: FloatArray, sigma: float,
               rng: np.random.Generator) -> FloatArray:
@@ -101,10 +139,11 @@ class NominalSampling:
     name: ClassVar[str] = 'nominal'
     default_sigma_deg: ClassVar[float] = 20.0
 
-    def centre(self, problem: SearchProblem, solver: SqpSolver, deadline: float,
-               should_stop: Callable[[], bool]) -> tuple[FloatArray, SqpResult | None]:
-        """X₀."""
-        return problem.nominal_x, None
+    def centre(self, problem: SearchProblem, solver: LocalSolver, origin: FloatArray,
+               deadline: float, should_stop: Callable[[], bool],
+               ) -> tuple[FloatArray, SqpResult | None, Certificate | None]:
+        """The origin (x₀ unless exploring)."""
+        return origin, None, None
 
     def start(self, problem: SearchProblem, centre: FloatArray, sigma: float,
               rng: np.random.Generator) -> FloatArray:
@@ -119,10 +158,11 @@ class UniformSampling:
     name: ClassVar[str] = 'uniform'
     default_sigma_deg: ClassVar[float] = 0.0
 
-    def centre(self, problem: SearchProblem, solver: SqpSolver, deadline: float,
-               should_stop: Callable[[], bool]) -> tuple[FloatArray, SqpResult | None]:
-        """X₀ (unused by the starts)."""
-        return problem.nominal_x, None
+    def centre(self, problem: SearchProblem, solver: LocalSolver, origin: FloatArray,
+               deadline: float, should_stop: Callable[[], bool],
+               ) -> tuple[FloatArray, SqpResult | None, Certificate | None]:
+        """The origin (unused by the starts)."""
+        return origin, None, None
 
     def start(self, problem: SearchProblem, centre: FloatArray, sigma: float,
               rng: np.random.Generator) -> FloatArray:
@@ -159,35 +199,101 @@ class Starts:
 
 @dataclass(frozen=True)
 class LocalSolve:
-    """One local minimization, as reported to callbacks."""
+    """One local minimization and the certificate of its end point, as reported to callbacks.
+
+    Attributes:
+        index: the start's index.
+        x: the end point.
+        cost: f(x), unscaled.
+        converged: the solver's own first-order test passed.
+        feasible: the nonlinear feasibility check passed.
+        certified: the certificate passed (only these become minima).
+        status: the solver's last status ('converged', 'stalled', ...).
+        iterations: solver iterations, all legs included.
+        elapsed_s: time of the solve and its certificates, seconds.
+        finished_at_s: when it finished, seconds from the run's start.
+        kkt_residual: the certificate's relative first-order residual (inf if infeasible).
+        min_curvature: the certificate's smallest reduced curvature.
+        saddle_escapes: how often it went on downhill from a saddle.
+        reason: why it is not certified ('' when it is).
+        flat_directions: the certificate's flat directions (None unless certified).
+
+    """
 
     index: int
     x: FloatArray
     cost: float
     converged: bool
     feasible: bool
+    certified: bool
     status: str
     iterations: int
     elapsed_s: float
     finished_at_s: float
+    kkt_residual: float = math.inf
+    min_curvature: float = math.nan
+    saddle_escapes: int = 0
+    reason: str = ''
     flat_directions: FloatArray | None = None
 
 
-def local_solve(problem: SearchProblem, solver: SqpSolver, starts: Starts, index: int,
+def local_solve(problem: SearchProblem, solver: LocalSolver, starts: Starts, index: int,
                 deadline: float, t0: float,
                 should_stop: Callable[[], bool] | None) -> LocalSolve:
-    """Minimize from start ``index``; check the result with the nonlinear functions."""
+    """Minimize from start ``index`` and certify the end point; escape saddles downhill."""
+    began = time.monotonic()
     result = solver.solve(starts.point(problem, index), 'minimize', deadline=deadline,
                           should_stop=should_stop)
+    iterations = result.iterations
+    escapes = 0
+    certificate = _certificate(problem, result)
+    while certificate is not None and certificate.descent_direction is not None and \
+            escapes < SADDLE_ESCAPES and time.monotonic() < deadline and \
+            not (should_stop is not None and should_stop()):
+        escapes += 1
+        restart = _downhill(problem, result.x, certificate.descent_direction)
+        result = solver.solve(restart, 'minimize', deadline=deadline, should_stop=should_stop,
+                              hessian=result.hessian)
+        iterations += result.iterations
+        certificate = _certificate(problem, result)
     finite = bool(np.all(np.isfinite(result.x)))
-    feasible = finite and result.converged and problem.is_feasible(result.x)
-    flat = problem.flat_directions(result.x) if feasible else None
     cost = problem.cost(result.x) if finite else math.inf
-    return LocalSolve(index=index, x=result.x, cost=cost, converged=result.converged,
-                      feasible=feasible, status=result.status, iterations=result.iterations,
-                      elapsed_s=result.elapsed_s, finished_at_s=time.monotonic() - t0,
-                      flat_directions=flat)
+    certified = certificate is not None and certificate.certified
+    return LocalSolve(
+        index=index, x=result.x, cost=cost, converged=result.converged,
+        feasible=certificate is not None and certificate.feasible, certified=certified,
+        status=result.status, iterations=iterations, elapsed_s=time.monotonic() - began,
+        finished_at_s=time.monotonic() - t0,
+        kkt_residual=certificate.kkt_residual if certificate is not None else math.inf,
+        min_curvature=certificate.min_curvature if certificate is not None else math.nan,
+        saddle_escapes=escapes,
+        reason=certificate.reason if certificate is not None else f'solver: {result.status}',
+        flat_directions=certificate.flat_directions if certified and certificate else None)
 
 
-__all__ = ['STRATEGIES', 'LocalSolve', 'MaxSigmaMin', 'NominalSampling', 'SearchProblem',
-           'Starts', 'Strategy', 'UniformSampling', 'local_solve', 'strategy_named']
+def _certificate(problem: SearchProblem, result: SqpResult) -> Certificate | None:
+    """The end point's certificate; None when the solve gave no usable point."""
+    if result.status in ('nonfinite', 'qp_failure', 'deadline') or \
+            not np.all(np.isfinite(result.x)):
+        return None
+    return certify(problem, result.x)
+
+
+def _downhill(problem: SearchProblem, x: FloatArray, direction: FloatArray) -> FloatArray:
+    """A step of ``SADDLE_STEP`` along ±direction, whichever side costs less."""
+    best, best_cost = x, math.inf
+    step = SADDLE_STEP * direction / max(float(np.abs(direction).max()), 1e-12)
+    for sign in (1.0, -1.0):
+        moved = problem.project(problem.integrate(x, sign * step))
+        if moved is None:
+            continue
+        cost = problem.cost(moved)
+        if cost < best_cost:
+            best, best_cost = moved, cost
+    return best
+
+
+__all__ = ['LOCAL_SOLVERS', 'STRATEGIES', 'LocalSolve', 'LocalSolver', 'MaxSigmaMin',
+           'NominalSampling', 'SearchProblem',
+           'Starts', 'Strategy', 'UniformSampling', 'local_solve', 'local_solver',
+           'strategy_named']

@@ -22,8 +22,8 @@ import signal
 import time
 from typing import Any, Protocol
 
-from mpm_ros.core.sqp import SqpSettings, SqpSolver
-from mpm_ros.core.strategies import Starts, local_solve
+from mpm_ros.core.sqp import SqpSettings
+from mpm_ros.core.strategies import LocalSolver, Starts, local_solve, local_solver
 
 PARENT_POLL_S = 0.5
 CACHED_PROBLEMS = 4
@@ -37,29 +37,33 @@ class ProblemSpec(Protocol):
 
 
 class ProblemCache:
-    """The problems a process built from specs, each with its solver (a few at most)."""
+    """The problems a process built from specs, each with its local solvers (a few at most)."""
 
     def __init__(self, size: int = CACHED_PROBLEMS) -> None:
         """Keep at most ``size`` problems; the cache is emptied when it is full."""
         self.size = size
-        self._items: dict[Any, tuple[Any, SqpSolver]] = {}
+        self._items: dict[Any, tuple[Any, dict[tuple[str, SqpSettings], LocalSolver]]] = {}
 
-    def get(self, spec: ProblemSpec) -> tuple[Any, SqpSolver]:
-        """The problem of ``spec`` and its solver, built on first use."""
+    def get(self, spec: ProblemSpec, solver: str = 'sqp',
+            sqp: SqpSettings | None = None) -> tuple[Any, LocalSolver]:
+        """The problem of ``spec`` and its local solver ``solver``, built on first use."""
         try:
             cached = self._items.get(spec)
         except TypeError:  # an unhashable spec is simply not cached
             cached = None
         if cached is None:
-            problem = spec.build()
-            cached = (problem, SqpSolver(problem))
+            cached = (spec.build(), {})
             try:
                 if len(self._items) >= self.size:
                     self._items.clear()
                 self._items[spec] = cached
             except TypeError:
                 pass
-        return cached
+        problem, solvers = cached
+        key = (solver, sqp or SqpSettings())
+        if key not in solvers:
+            solvers[key] = local_solver(problem, solver, key[1])
+        return problem, solvers[key]
 
 
 def start_indices(slot: int, stride: int, max_solves: int | None) -> Iterator[int]:
@@ -81,6 +85,7 @@ class Task:
     t0: float
     max_solves: int | None
     sqp: SqpSettings
+    local_solver: str = 'sqp'
     slot: int = 0
     stride: int = 1
 
@@ -122,8 +127,7 @@ def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
         if task is None or orphaned():
             return
         try:
-            problem, solver = cache.get(task.spec)
-            solver.settings = task.sqp
+            problem, solver = cache.get(task.spec, task.local_solver, task.sqp)
             for index in task.indices():
                 if should_stop() or time.monotonic() >= task.deadline:
                     break

@@ -1,15 +1,34 @@
-"""Signed distances keep their margin: margin − d_k(q) <= 0 on the closest checked pairs.
+"""Signed distances keep their margin: margin − d_k(q) <= 0 for every checked pair k.
 
 The checked pairs are the robot's self pairs (unless switched off) and every robot geometry
-against every obstacle. Each linearization keeps a fixed number of rows (the SQP's QP has a
-fixed sparsity pattern): the pairs within margin + activation distance, the closest first, up
-to ``max_active_pairs``; unused rows hold :data:`INACTIVE_ROW`. A bounding-sphere test discards
-far pairs before any exact query.
+against every obstacle. Each pair is one inequality *group* of the SQP: its value is
+margin − d_k(q), the signed distance from coal (GJK/EPA) at q.
+
+A distance between convex bodies is the minimum over smooth *pieces* — the separation of two
+surface points fixed on their bodies, measured along a normal fixed in the first body,
+
+    φ(q) = n_aᵀ (p_b(q) − p_a(q)),
+
+and it is not differentiable where the nearest points jump (an arm lying flat along a leg: the
+nearest points can sit at either end). Rows are therefore pieces:
+
+* the *witness piece* of each pair near contact (slot 0): coal's nearest points and normal at q,
+  whose value is the distance itself and whose gradient is the distance's gradient where it
+  has one, n_aᵀ (J_b(p_b) − J_a(p_a));
+* with ``refine``, the *probed pieces* of the pairs within ``probe_band`` of their margin
+  (slots 1–4): the nearest points after tilting the second body by ±``PROBE_ANGLE`` about the
+  two axes orthogonal to the normal, through the witness point — the other pieces a small
+  motion would make the nearest (the far end of a flat contact, the other edge of a face).
+
+Pieces are stored in their geometries' frames, so a piece can be evaluated at any q (the
+certificate differentiates the Lagrangian along fixed pieces). A bounding-sphere test discards
+far pairs before any exact query; pairs within margin + ``activation_distance`` are linearized.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 import warnings
 
 import coal
@@ -22,8 +41,12 @@ from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.robot import RobotModel
 from mpm_ros.core.types import FloatArray
 
-INACTIVE_ROW = -1.0
 OBSTACLE_PREFIX = 'obstacle:'
+PROBE_ANGLE = 1e-3  # rad: large against GJK's 1e-7 m tolerance over a 0.1 m body
+PROBE_SLOTS = 4
+SLOTS_PER_PAIR = 8  # row key = SLOTS_PER_PAIR · pair + slot
+SAME_POINT_M = 1e-4  # probed pieces closer than this to a known one add nothing
+IntArray = npt.NDArray[np.intp]
 
 
 def collision_geometry(robot: RobotModel, obstacles: Sequence[Obstacle],
@@ -45,12 +68,70 @@ def collision_geometry(robot: RobotModel, obstacles: Sequence[Obstacle],
     return geom_model, pairs
 
 
+@dataclass(frozen=True)
+class Pieces:
+    """Smooth pieces of pair distances (module docstring), one per entry.
+
+    Attributes:
+        pairs: the pair of each piece.
+        slots: 0 for a witness piece, 1–4 for a probed one.
+        points_a: the piece's point on the pair's first geometry, in that geometry's frame.
+        points_b: its point on the second geometry, in the second geometry's frame.
+        normals_a: the normal (first to second body), in the first geometry's frame.
+
+    """
+
+    pairs: IntArray
+    slots: IntArray
+    points_a: FloatArray
+    points_b: FloatArray
+    normals_a: FloatArray
+
+    @property
+    def keys(self) -> IntArray:
+        """A stable row id per piece: SLOTS_PER_PAIR · pair + slot."""
+        return SLOTS_PER_PAIR * self.pairs + self.slots
+
+    def __len__(self) -> int:
+        """Number of pieces."""
+        return int(self.pairs.size)
+
+    @staticmethod
+    def concatenate(parts: Sequence[Pieces]) -> Pieces:
+        """The pieces of ``parts``, in order."""
+        return Pieces(np.concatenate([p.pairs for p in parts]).astype(np.intp),
+                      np.concatenate([p.slots for p in parts]).astype(np.intp),
+                      np.vstack([p.points_a for p in parts]),
+                      np.vstack([p.points_b for p in parts]),
+                      np.vstack([p.normals_a for p in parts]))
+
+
+def _no_pieces() -> Pieces:
+    empty = np.zeros((0, 3))
+    return Pieces(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), empty, empty, empty)
+
+
+@dataclass(frozen=True)
+class PairState:
+    """The pairs near contact at one q and their distances (witness pieces on demand)."""
+
+    pairs: IntArray
+    distances: FloatArray
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise a × b (np.cross is slow on small arrays)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
 class Collisions:
-    """The collision rows of the problem and the distance queries behind them."""
+    """The collision groups of the problem and the distance queries behind them."""
 
     def __init__(self, model: pin.Model, geom_model: pin.GeometryModel,
                  pairs: Sequence[tuple[int, int]], margin: float, activation_distance: float,
-                 max_active_pairs: int) -> None:
+                 probe_band: float) -> None:
         """Check ``pairs`` of ``geom_model`` (its collision pairs, in that order).
 
         Args:
@@ -59,14 +140,14 @@ class Collisions:
             pairs: the geometry index pairs, as added to ``geom_model``.
             margin: the signed distance kept on every pair, metres.
             activation_distance: pairs closer than margin + this are linearized, metres.
-            max_active_pairs: cap on linearized pairs (the closest are kept).
+            probe_band: pairs closer than margin + this get probed pieces, metres.
 
         """
         self.model = model
         self.geom_model = geom_model
         self.margin = margin
         self.activation_distance = activation_distance
-        self.max_active_pairs = max_active_pairs
+        self.probe_band = probe_band
         self._geom_data = pin.GeometryData(geom_model)
         for request in self._geom_data.distanceRequests:
             request.enable_signed_distance = True
@@ -81,19 +162,21 @@ class Collisions:
             request.gjk_tolerance = 1e-7
             request.epa_tolerance = 1e-7
         objects = geom_model.geometryObjects
-        self.pairs = np.array(pairs, dtype=int).reshape(-1, 2)
+        self.pairs = np.array(pairs, dtype=np.intp).reshape(-1, 2)
+        self._first = self.pairs[:, 0].copy()
+        self._second = self.pairs[:, 1].copy()
         self._pair_joints = np.array(
             [[objects[a].parentJoint, objects[b].parentJoint] for a, b in pairs],
-            dtype=int).reshape(-1, 2)
+            dtype=np.intp).reshape(-1, 2)
         self.labels = [self._label(a) + ' / ' + self._label(b) for a, b in pairs]
         centers, radii = [], []
         for geom in objects:
             geom.geometry.computeLocalAABB()
             centers.append(np.asarray(geom.geometry.aabb_center, dtype=float).copy())
             radii.append(float(geom.geometry.aabb_radius))
-        self._geom_centers = centers
+        self._geom_centers = np.array(centers).reshape(-1, 3)
         radius = np.array(radii)
-        self._pair_radii = radius[self.pairs[:, 0]] + radius[self.pairs[:, 1]] if pairs else \
+        self._pair_radii = radius[self._first] + radius[self._second] if pairs else \
             np.zeros(0)
         # Row j: the velocity columns that move joint j (its support chain); universe: none.
         masks = np.zeros((model.njoints, model.nv))
@@ -103,6 +186,8 @@ class Collisions:
                     start = model.idx_vs[ancestor]
                     masks[joint, start:start + model.nvs[ancestor]] = 1.0
         self._support_masks = masks
+        axes = ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0])
+        self._tilts = [np.asarray(pin.exp3(PROBE_ANGLE * np.array(a))) for a in axes]
 
     def _label(self, gid: int) -> str:
         geom = self.geom_model.geometryObjects[gid]
@@ -111,9 +196,9 @@ class Collisions:
         return str(self.model.frames[geom.parentFrame].name)
 
     @property
-    def dim(self) -> int:
-        """``max_active_pairs`` rows, whatever the number of pairs near contact."""
-        return self.max_active_pairs
+    def count(self) -> int:
+        """Number of checked pairs."""
+        return int(self.pairs.shape[0])
 
     def _place(self, kin: Kinematics) -> None:
         """Put the query geometries where ``kin`` has them (one copy of the whole vector)."""
@@ -125,62 +210,130 @@ class Collisions:
         pin.computeDistances(self.geom_model, self._geom_data)
         return np.array([r.min_distance for r in self._geom_data.distanceResults])
 
-    def near_pairs(self, kin: Kinematics) -> tuple[npt.NDArray[np.intp], FloatArray,
-                                                   list[coal.DistanceResult]]:
-        """Pairs within margin + activation distance: (pair indices, distances, results).
-
-        The closest ``max_active_pairs`` at most; each pair that passes the bounding-sphere
-        test gets one exact signed-distance query.
-        """
+    def candidates(self, kin: Kinematics, reach: float) -> IntArray:
+        """Pairs whose bounding spheres are within ``reach`` (m) of each other."""
         oMg = kin.geometry_placements
         centers = np.array([oMg[g].act(c) for g, c in enumerate(self._geom_centers)])
-        gap = np.linalg.norm(centers[self.pairs[:, 0]] - centers[self.pairs[:, 1]], axis=1)
-        gap -= self._pair_radii
+        gap = centers[self._first] - centers[self._second]
+        return np.flatnonzero(np.sqrt(np.einsum('ij,ij->i', gap, gap)) - self._pair_radii
+                              < reach)
+
+    def evaluate(self, kin: Kinematics) -> PairState:
+        """The pairs within margin + activation distance and their distances."""
         reach = self.margin + self.activation_distance
-        candidates = np.flatnonzero(gap < reach)
+        candidates = self.candidates(kin, reach)
         self._place(kin)
-        results = [pin.computeDistance(self.geom_model, self._geom_data, int(k))
-                   for k in candidates]
-        dist = np.array([r.min_distance for r in results])
-        keep = np.flatnonzero(dist < reach)
-        if keep.size > self.max_active_pairs:
-            keep = keep[np.argsort(dist[keep])[:self.max_active_pairs]]
-        return candidates[keep], dist[keep], [results[i] for i in keep]
+        distances = np.array([pin.computeDistance(self.geom_model, self._geom_data,
+                                                  int(k)).min_distance for k in candidates])
+        near = distances < reach
+        return PairState(candidates[near], distances[near])
 
-    def distance_gradients(self, kin: Kinematics, pairs: npt.NDArray[np.intp],
-                           results: Sequence[coal.DistanceResult]) -> FloatArray:
-        """∂d/∂v = nᵀ (J_b(p_b) − J_a(p_a)) per pair, n from a to b.
+    def evaluate_pairs(self, kin: Kinematics, pairs: Sequence[int]) -> PairState:
+        """Exactly the pairs ``pairs``, in that order, and their distances."""
+        self._place(kin)
+        chosen = np.asarray(pairs, dtype=np.intp)
+        return PairState(chosen, np.array([pin.computeDistance(
+            self.geom_model, self._geom_data, int(k)).min_distance for k in chosen]))
 
-        With the world-frame joint Jacobians (spatial velocity at the world origin, columns of
-        each joint's support), a point p moves at v_p = v_O + ω × p, so
-        nᵀ v_p = nᵀ J_lin + (p × n)ᵀ J_ang on the support columns.
+    def witnesses(self, kin: Kinematics, state: PairState) -> Pieces:
+        """The witness piece (slot 0) of each of ``state``'s pairs at ``kin``.
+
+        The nearest points are queried again here rather than kept by :meth:`evaluate`: most
+        evaluated points are trial steps whose derivatives are never needed.
         """
+        if not state.pairs.size:
+            return _no_pieces()
+        self._place(kin)
+        oMg = kin.geometry_placements
+        points_a, points_b, normals = [], [], []
+        for k in state.pairs:
+            k = int(k)
+            result = pin.computeDistance(self.geom_model, self._geom_data, k)
+            first, second = oMg[int(self._first[k])], oMg[int(self._second[k])]
+            points_a.append(first.actInv(np.array(result.getNearestPoint1())))
+            points_b.append(second.actInv(np.array(result.getNearestPoint2())))
+            normals.append(first.rotation.T @ np.array(result.normal))
+        return Pieces(state.pairs, np.zeros(state.pairs.size, dtype=np.intp),
+                      np.array(points_a), np.array(points_b), np.array(normals))
+
+    def values(self, state: PairState) -> FloatArray:
+        """Each near pair's group value, margin − d_k (metres)."""
+        return self.margin - state.distances
+
+    def probe(self, kin: Kinematics, state: PairState, witnesses: Pieces) -> Pieces:
+        """The probed pieces of the pairs within the probe band (module docstring)."""
+        close = np.flatnonzero(state.distances < self.margin + self.probe_band)
+        if not close.size:
+            return _no_pieces()
+        self._place(kin)
+        oMg = kin.geometry_placements
+        found: list[tuple[int, int, FloatArray, FloatArray, FloatArray]] = []
+        for i in close:
+            k = int(state.pairs[i])
+            first = oMg[int(self._first[k])]
+            second = oMg[int(self._second[k])]
+            b_world = second.act(witnesses.points_b[i])
+            normal = first.rotation @ witnesses.normals_a[i]
+            frame = _tangent_frame(normal)
+            known = [(witnesses.points_a[i], witnesses.points_b[i])]
+            for slot, tilt in enumerate(self._tilts, start=1):
+                rotation = frame @ tilt @ frame.T
+                tilted = pin.SE3(rotation @ second.rotation,
+                                 rotation @ (second.translation - b_world) + b_world)
+                self._geom_data.oMg[int(self._second[k])] = tilted
+                result = pin.computeDistance(self.geom_model, self._geom_data, k)
+                point_a = first.actInv(np.array(result.getNearestPoint1()))
+                point_b = tilted.actInv(np.array(result.getNearestPoint2()))
+                if any(np.abs(point_a - a).max() < SAME_POINT_M and
+                       np.abs(point_b - b).max() < SAME_POINT_M for a, b in known):
+                    continue
+                known.append((point_a, point_b))
+                found.append((k, slot, point_a, point_b,
+                              first.rotation.T @ np.array(result.normal)))
+            self._geom_data.oMg[int(self._second[k])] = second
+        if not found:
+            return _no_pieces()
+        return Pieces(np.array([f[0] for f in found], dtype=np.intp),
+                      np.array([f[1] for f in found], dtype=np.intp),
+                      np.array([f[2] for f in found]), np.array([f[3] for f in found]),
+                      np.array([f[4] for f in found]))
+
+    def rows(self, kin: Kinematics, pieces: Pieces) -> tuple[FloatArray, FloatArray]:
+        """Each piece's row margin − φ at ``kin`` and its gradient (``kin`` with derivatives)."""
+        if not len(pieces):
+            return np.zeros(0), np.zeros((0, self.model.nv))
+        oMg = kin.geometry_placements
+        first, second = self._first[pieces.pairs], self._second[pieces.pairs]
+        rot_a = np.array([oMg[int(g)].rotation for g in first])
+        pos_a = np.array([oMg[int(g)].translation for g in first])
+        rot_b = np.array([oMg[int(g)].rotation for g in second])
+        pos_b = np.array([oMg[int(g)].translation for g in second])
+        a = np.einsum('kij,kj->ki', rot_a, pieces.points_a) + pos_a
+        b = np.einsum('kij,kj->ki', rot_b, pieces.points_b) + pos_b
+        normals = np.einsum('kij,kj->ki', rot_a, pieces.normals_a)
+        values = self.margin - np.einsum('ij,ij->i', normals, b - a)
         jac = kin.world_jacobians()
-        normals = np.array([r.normal for r in results])
-        grads = np.zeros((len(results), self.model.nv))
-        for side, sign in ((0, -1.0), (1, 1.0)):
-            points = np.array([r.getNearestPoint1() if side == 0 else r.getNearestPoint2()
-                               for r in results])
-            rows = normals @ jac[:3] + np.cross(points, normals) @ jac[3:]
-            grads += sign * rows * self._support_masks[self._pair_joints[pairs, side]]
-        return grads
+        joints = self._pair_joints[pieces.pairs]
+        linear = normals @ jac[:3]
+        # dφ = nᵀ(v_b − v_a) + (ω_a × n)ᵀ(b − a), with v_p = v_O + ω × p and n turning with a;
+        # the second term vanishes at the piece's own witness point (b − a ∥ n).
+        rows_a = (linear + (_cross(a, normals) - _cross(normals, b - a)) @ jac[3:]) * \
+            self._support_masks[joints[:, 0]]
+        rows_b = (linear + _cross(b, normals) @ jac[3:]) * self._support_masks[joints[:, 1]]
+        return values, rows_a - rows_b
 
-    def values(self, kin: Kinematics) -> FloatArray:
-        """Margin − d_k on the closest pairs, then :data:`INACTIVE_ROW` (metres)."""
-        values = np.full(self.max_active_pairs, INACTIVE_ROW)
-        if len(self.pairs):
-            near, dist, _ = self.near_pairs(kin)
-            values[:near.size] = self.margin - dist
-        return values
 
-    def linearize(self, kin: Kinematics) -> tuple[FloatArray, FloatArray]:
-        """The rows and −∂d_k/∂v (zero rows where inactive)."""
-        values = np.full(self.max_active_pairs, INACTIVE_ROW)
-        jacobian = np.zeros((self.max_active_pairs, self.model.nv))
-        if not len(self.pairs):
-            return values, jacobian
-        near, dist, results = self.near_pairs(kin)
-        values[:near.size] = self.margin - dist
-        if near.size:
-            jacobian[:near.size] = -self.distance_gradients(kin, near, results)
-        return values, jacobian
+def _tangent_frame(normal: FloatArray) -> FloatArray:
+    """An orthonormal frame (columns t₁, t₂, n) with n the given unit normal."""
+    if abs(normal[0]) < 0.9:
+        t1 = np.array([0.0, normal[2], -normal[1]])
+    else:
+        t1 = np.array([-normal[2], 0.0, normal[0]])
+    t1 /= np.sqrt(t1 @ t1)
+    t2 = np.array([normal[1] * t1[2] - normal[2] * t1[1], normal[2] * t1[0] - normal[0] * t1[2],
+                   normal[0] * t1[1] - normal[1] * t1[0]])
+    return np.stack([t1, t2, normal], axis=1)
+
+
+__all__ = ['Collisions', 'OBSTACLE_PREFIX', 'PairState', 'Pieces', 'SLOTS_PER_PAIR',
+           'collision_geometry']
