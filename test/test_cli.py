@@ -24,9 +24,12 @@ def test_json_document_has_the_documented_fields(tmp_path, capsys):
     for key in ('robot', 'urdf', 'config', 'strategy', 'budget_s', 'seed', 'cost_mode',
                 'com_margin_required', 'stats', 'nominal', 'local_maximum', 'postures'):
         assert key in doc
-    for key in ('local_solves', 'converged', 'feasible', 'distinct', 'elapsed_s',
-                'time_to_first_s', 'maximization_s'):
+    for key in ('local_solves', 'converged', 'stalled', 'feasible', 'certified', 'distinct',
+                'elapsed_s', 'time_to_first_s', 'maximization_s'):
         assert key in doc['stats']
+    # Every returned posture carries its certificate, and passes it.
+    assert all(p['kkt_residual'] <= 1e-4 and p['feasible'] for p in doc['postures'])
+    assert doc['local_maximum']['certified'] in (True, False)
     assert doc['robot'] == 'WAREC-1' and doc['strategy'] == 'mpm'
     assert doc['stats']['local_solves'] == 6
     assert P_KEYS <= set(doc['nominal']) and P_KEYS <= set(doc['local_maximum'])
@@ -35,7 +38,7 @@ def test_json_document_has_the_documented_fields(tmp_path, capsys):
     costs = [p['cost'] for p in doc['postures']]
     assert costs == sorted(costs)
     printed = capsys.readouterr().out
-    assert 'distinct feasible postures' in printed
+    assert 'distinct certified minima' in printed
 
 
 def test_obstacle_option_and_gravity_mode(capsys):

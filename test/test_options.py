@@ -33,5 +33,5 @@ def test_unset_parameter_values_mean_none():
     assert from_parameters({'seed': 7, 'sigma_deg': 20.0})['seed'] == 7
     config = run_config(dict(values, strategy='nominal', time_budget=1.0, sigma_deg=20.0))
     assert config.sigma == math.radians(20.0) and config.seed is None
-    assert BY_NAME['time_budget'].unit == 's' and BY_NAME['cost'].choices == ('contact',
-                                                                              'gravity')
+    assert BY_NAME['time_budget'].unit == 's'
+    assert BY_NAME['cost'].choices == ('contact', 'unconstrained-wrench', 'gravity')

@@ -21,6 +21,7 @@ from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
 from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
 from mpm_ros.core.problem import PostureProblem, PostureSpec
+from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.strategies import LocalSolve
 
@@ -109,48 +110,29 @@ class _Progress:
 
 def result_json(args: argparse.Namespace, problem: PostureProblem,
                 result: RunResult) -> dict[str, object]:
-    """The documented JSON document of a run."""
-    stats = result.stats
-    return {
+    """The documented JSON document of a run (README; the run part from the core)."""
+    return dict({
         'robot': problem.robot.config.name,
         'urdf': str(problem.robot.config.urdf_path),
         'config': str(args.robot_config),
-        'strategy': result.strategy,
         'budget_s': args.time_budget,
-        'seed': result.seed,
-        'sigma_rad': result.sigma,
-        'cost_mode': problem.settings.cost,
-        'com_margin_required': problem.settings.com_margin,
-        'collision_margin_required': problem.settings.collision_margin,
-        'stop_reason': result.stop_reason,
-        'stats': {
-            'local_solves': stats.local_solves, 'converged': stats.converged,
-            'feasible': stats.feasible, 'distinct': stats.distinct,
-            'isolated': stats.isolated, 'elapsed_s': stats.elapsed_s,
-            'time_to_first_s': stats.time_to_first_s,
-            'maximization_s': stats.maximization_s, 'dropped': stats.dropped,
-            'workers': stats.workers,
-        },
-        'nominal': problem.posture(result.nominal_x).to_json(),
-        'local_maximum': (problem.posture(result.local_maximum.x).to_json()
-                          if result.local_maximum is not None else None),
-        'postures': [dict(problem.posture(m.x).to_json(), isolated=m.isolated, hits=m.hits)
-                     for m in result.minima],
-        'warnings': list(result.warnings),
-    }
+        'local_solver': args.local_solver,
+    }, **run_document(problem, result))
 
 
 def format_table(problem: PostureProblem, result: RunResult, top: int) -> str:
     """The printed table and summary line."""
     nominal_cost = problem.cost(result.nominal_x)
     lines = [f'{"rank":>4} {"cost (N·m)²":>12} {"max |τ| N·m":>11} {"min dist mm":>11} '
-             f'{"COM margin mm":>13} {"hits":>4}  valley']
+             f'{"COM margin mm":>13} {"KKT":>7} {"hits":>4}  valley']
     for rank, minimum in enumerate(result.minima[:top], start=1):
         posture = problem.posture(minimum.x)
         lines.append(
-            f'{rank:>4} {posture.cost:>12.1f} {max(abs(t) for t in posture.torques):>11.1f} '
+            f'{rank:>4} {posture.cost:>12.1f} {posture.max_torque:>11.1f} '
             f'{posture.min_distance * 1000:>11.1f} {posture.com_margin * 1000:>13.1f} '
-            f'{minimum.hits:>4}  {"isolated" if minimum.isolated else "flat"}')
+            f'{minimum.kkt_residual:>7.1e} {minimum.hits:>4}  '
+            f'{"isolated" if minimum.isolated else "flat"}'
+            f'{"  OVER EFFORT LIMIT" if posture.over_effort_limit else ""}')
     if len(result.minima) > top:
         lines.append(f'  ... {len(result.minima) - top} more (use --top or --json)')
     s = result.stats
@@ -158,11 +140,11 @@ def format_table(problem: PostureProblem, result: RunResult, top: int) -> str:
     best = f'{result.minima[0].cost:.1f}' if result.minima else 'n/a'
     maximization = f', maximization {s.maximization_s:.3f} s' if s.maximization_s else ''
     lines.append(
-        f'{result.strategy}: {s.distinct} distinct feasible postures ({s.isolated} isolated) '
-        f'from {s.local_solves} local solves in {s.elapsed_s:.2f} s '
-        f'({s.distinct / max(s.elapsed_s, 1e-9):.1f}/s, {s.workers} worker(s)); best cost {best} '
-        f'vs nominal {nominal_cost:.1f} (N·m)²; first feasible at {first}{maximization}; '
-        f'stopped by {result.stop_reason}; seed {result.seed}')
+        f'{result.strategy}: {s.distinct} distinct certified minima ({s.isolated} isolated) '
+        f'from {s.local_solves} local solves ({s.certified} certified, {s.stalled} stalled) '
+        f'in {s.elapsed_s:.2f} s ({s.distinct / max(s.elapsed_s, 1e-9):.1f}/s, {s.workers} '
+        f'worker(s)); best cost {best} vs nominal {nominal_cost:.1f} (N·m)²; first certified at '
+        f'{first}{maximization}; stopped by {result.stop_reason}; seed {result.seed}')
     return '\n'.join(lines)
 
 
