@@ -194,22 +194,37 @@ def wrench_qp_by_slsqp(problem, q):
     return result.fun, result.x
 
 
-@pytest.mark.parametrize('seed', [0, 20, 40])
-def test_wrench_qp_matches_an_independent_solution(contact, seed):
-    q = standing_posture(contact, seed, sigma=0.35)
-    state = contact.evaluate(q).state.torque
-    assert state.holdable
-    value, _ = wrench_qp_by_slsqp(contact, q)
-    assert float(state.torques @ state.torques) == pytest.approx(value, rel=1e-6)
+def holdable_postures(problem, active, count):
+    """Standing postures that can be held, with (or without) active contact rows."""
+    found = []
+    for seed in range(200):
+        q = standing_posture(problem, seed, sigma=0.35)
+        state = problem.evaluate(q).state.torque
+        if state.holdable and bool(state.active_rows.size) == active:
+            found.append(q)
+            if len(found) == count:
+                return found
+    raise AssertionError('not enough such postures in 200 seeds')
+
+
+@pytest.mark.parametrize('active', [False, True])
+def test_wrench_qp_matches_an_independent_solution(contact, active):
+    for q in holdable_postures(contact, active, 2):
+        state = contact.evaluate(q).state.torque
+        value, _ = wrench_qp_by_slsqp(contact, q)
+        assert float(state.torques @ state.torques) == pytest.approx(value, rel=1e-6)
 
 
 def test_holdable_wrenches_where_least_squares_pulls_or_tips(contact, least_squares):
-    # Seeds 20 and 40: the least-squares distribution puts a centre of pressure 0.33 m / 0.26 m
-    # outside its sole; the holdable one keeps every foot pushing, inside and within friction.
-    for seed in (20, 40):
-        q = standing_posture(contact, seed, sigma=0.35)
+    # Standing postures where the least-squares distribution puts a centre of pressure 5 cm
+    # or more outside its sole (or pulls); the holdable one keeps every foot pushing, inside
+    # its sole and within friction.
+    checked = 0
+    for q in holdable_postures(contact, True, 12):
         loose, held = least_squares.posture(q), contact.posture(q)
-        assert any(m is None or m < -0.1 for m in loose.cop_margins)
+        if not any(m is None or m < -0.05 for m in loose.cop_margins):
+            continue
+        checked += 1
         assert held.holdable
         min_force = contact.contact.min_normal_force
         for load in held.feet:
@@ -217,6 +232,7 @@ def test_holdable_wrenches_where_least_squares_pulls_or_tips(contact, least_squa
             assert load.cop_margin is not None and load.cop_margin >= -1e-9
             assert load.friction_use is not None and load.friction_use <= 1.0 + 1e-9
         assert held.cost > loose.cost  # what can really be held costs more torque
+    assert checked >= 2
 
 
 def test_unholdable_postures_are_infeasible_with_a_reason(contact):

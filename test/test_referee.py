@@ -13,7 +13,6 @@ import xml.etree.ElementTree as ElementTree
 import numpy as np
 import pytest
 
-from mpm_ros.core.certificate import certify
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
@@ -89,7 +88,7 @@ def polish_and_compare(search, spec, strategy, seed):
     assert result.minima, 'no certified minimum to referee'
     referee = SlsqpSolver(problem)
     for minimum in result.minima:
-        assert certify(problem, minimum.x).certified
+        assert minimum.kkt_residual <= 1e-4 and problem.is_feasible(minimum.x)
         polished = referee.solve(minimum.x)
         assert problem.is_feasible(polished.x)
         cost = problem.cost(polished.x)

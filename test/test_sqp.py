@@ -45,7 +45,7 @@ class Sphere:
     def difference(self, x0, x1):
         return x1 - x0
 
-    def project(self, x):
+    def project(self, x, near=None):
         # Not onto the sphere: the SQP must handle the curved equality itself here.
         return x
 
@@ -53,7 +53,10 @@ class Sphere:
         return Evaluation(x=np.array(x), cost=float(self.c @ x), eq=np.array([x @ x - 1.0]),
                           group_keys=np.array([0]), group_values=np.array([x[1] - 0.4]))
 
-    def linearize(self, evaluation, refine):
+    def enrich(self, lin, trial):
+        return lin
+
+    def linearize(self, evaluation, refine, curvature=True):
         x = evaluation.x
         return Linearization(evaluation=evaluation, gradient=self.c.copy(), curvature=None,
                              eq_jacobian=2.0 * x[None, :], ineq=np.array([x[1] - 0.4]),

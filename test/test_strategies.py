@@ -8,7 +8,7 @@ import pytest
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.minima import MinimaSet, Minimum
-from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, Search, Tally, run_search
 from mpm_ros.core.strategies import (
@@ -172,3 +172,56 @@ def test_tally_counts_solves_and_the_first_certified_time():
     assert (tally.solves, tally.converged, tally.stalled, tally.feasible, tally.certified,
             tally.dropped) == (4, 2, 1, 3, 2, 1)
     assert tally.first_certified_s == 0.7
+
+
+def test_no_returned_posture_pulls_tips_or_slides(search):
+    result = search.run(SPEC, RunConfig(strategy='nominal', budget_s=60.0, max_solves=10,
+                                        seed=21))
+    problem, _ = search.problem(SPEC)
+    assert result.minima
+    for minimum in result.minima:
+        posture = problem.posture(minimum.x)
+        assert posture.feasible and posture.holdable
+        for load in posture.feet:
+            assert load.normal_force >= problem.contact.min_normal_force - 1e-6
+            assert load.cop_margin is not None and load.cop_margin >= -1e-9
+            assert load.friction_use is not None and load.friction_use <= 1.0 + 1e-9
+
+
+def test_a_larger_nominal_weight_keeps_suggestions_closer_to_the_nominal(search):
+    mean_deviation = []
+    for weight in (0.0, 1e4, 1e5):
+        spec = PostureSpec(str(default_config_path()),
+                           settings=ProblemSettings(nominal_weight=weight))
+        result = search.run(spec, RunConfig(strategy='nominal', budget_s=60.0, max_solves=8,
+                                            seed=4))
+        problem, _ = search.problem(spec)
+        assert result.minima
+        mean_deviation.append(np.mean([np.linalg.norm(m.x[7:] - problem.nominal_x[7:])
+                                       for m in result.minima]))
+    assert mean_deviation[0] > mean_deviation[1] > mean_deviation[2]
+
+
+def test_two_solves_of_one_basin_are_one_minimum_with_two_hits():
+    # A quartic bowl on a box: every start reaches the single minimum.
+    spec = FunctionSpec(cost=bowl, lower=(-1.0, -1.0), upper=(1.0, 1.0))
+    result = run_search(spec, RunConfig(strategy='uniform', budget_s=30.0, max_solves=6,
+                                        seed=3, workers=1))
+    assert len(result.minima) == 1 and result.minima[0].hits == 6
+
+
+def test_a_flat_valley_is_one_minimum_however_many_solves_reach_it():
+    spec = FunctionSpec(cost=trough, lower=(-1.0, -1.0), upper=(1.0, 1.0))
+    result = run_search(spec, RunConfig(strategy='uniform', budget_s=30.0, max_solves=8,
+                                        seed=5, workers=1))
+    assert len(result.minima) == 1
+    only = result.minima[0]
+    assert only.hits == 8 and not only.isolated and only.flat_directions.shape == (1, 2)
+
+
+def bowl(x):
+    return float((x[0] - 0.1) ** 4 + (x[1] + 0.2) ** 2)
+
+
+def trough(x):
+    return float((x[0] - 0.3) ** 2)

@@ -48,6 +48,9 @@ class CertifiableProblem(SqpProblem, Protocol):
     def is_feasible(self, x: FloatArray) -> bool:
         """The nonlinear feasibility check."""
 
+    def adopt(self, lin: Linearization, other: Linearization) -> Linearization:
+        """``lin`` plus the nonsmooth groups' pieces of ``other`` it does not have."""
+
     def lagrangian_gradient(self, x: FloatArray, reference: Linearization, sign: float,
                             eq_multipliers: FloatArray,
                             row_multipliers: FloatArray) -> FloatArray:
@@ -115,8 +118,14 @@ class Certificate:
 
 
 def certify(problem: CertifiableProblem, x: FloatArray, sense: Sense = 'minimize',
-            settings: CertificateSettings | None = None) -> Certificate:
-    """Certify x as a local minimum (or maximum) of ``problem`` (module docstring)."""
+            settings: CertificateSettings | None = None,
+            hint: Linearization | None = None) -> Certificate:
+    """Certify x as a local minimum (or maximum) of ``problem`` (module docstring).
+
+    ``hint``: the solver's last linearization; its pieces of nonsmooth groups join the
+    certificate's own, each checked here (a piece counts only where its value at x is its
+    group's true value, within the active tolerance).
+    """
     s = settings or CertificateSettings()
     sign = 1.0 if sense == 'minimize' else -1.0
     n_compared = problem.tangent_dim - problem.compared_offset
@@ -124,7 +133,9 @@ def certify(problem: CertifiableProblem, x: FloatArray, sense: Sense = 'minimize
     feasible = bool(np.all(np.isfinite(x))) and problem.is_feasible(x)
     if not feasible:
         return Certificate(False, False, math.inf, math.nan, 0, empty, 'infeasible')
-    lin = problem.linearize(problem.evaluate(x), True)
+    lin = problem.linearize(problem.evaluate(x), True, False)
+    if hint is not None:
+        lin = problem.adopt(lin, hint)
     if not lin.finite:
         return Certificate(False, True, math.inf, math.nan, 0, empty, 'non-finite derivatives')
     step_lower, step_upper = problem.step_bounds(x)

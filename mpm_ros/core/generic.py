@@ -112,7 +112,7 @@ class FunctionProblem:
         """X1 − x0."""
         return np.asarray(x1 - x0)
 
-    def project(self, x: FloatArray) -> FloatArray:
+    def project(self, x: FloatArray, near: Linearization | None = None) -> FloatArray:
         """No equality constraints: x itself."""
         return x
 
@@ -145,13 +145,22 @@ class FunctionProblem:
         return Evaluation(x=np.array(x, dtype=float), cost=self.cost(x), eq=_EMPTY,
                           group_keys=_NO_KEYS, group_values=_EMPTY)
 
-    def linearize(self, evaluation: Evaluation, refine: bool) -> Linearization:
+    def linearize(self, evaluation: Evaluation, refine: bool,
+                  curvature: bool = True) -> Linearization:
         """The gradient (no curvature model: the SQP's BFGS learns it)."""
         n = self.tangent_dim
         return Linearization(evaluation=evaluation, gradient=self.gradient(evaluation.x),
                              curvature=None, eq_jacobian=np.zeros((0, n)), ineq=_EMPTY,
                              ineq_jacobian=np.zeros((0, n)), ineq_groups=_NO_KEYS,
                              ineq_keys=_NO_KEYS)
+
+    def enrich(self, lin: Linearization, trial: Evaluation) -> Linearization:
+        """Nothing to learn from a trial (smooth cost, box only): ``lin`` itself."""
+        return lin
+
+    def adopt(self, lin: Linearization, other: Linearization) -> Linearization:
+        """No pieces to adopt: ``lin`` itself."""
+        return lin
 
     def lagrangian_gradient(self, x: FloatArray, reference: Linearization, sign: float,
                             eq_multipliers: FloatArray,

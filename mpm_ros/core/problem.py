@@ -24,8 +24,8 @@ tolerances are robot independent; every reported cost is in (N·m)².
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 import logging
 import math
@@ -67,7 +67,7 @@ from mpm_ros.core.types import (
 GRAVITY = 9.81
 LEVER_M = 0.1  # the cost scale is (m g · LEVER_M)²: the torque of the weight on 10 cm
 PROJECTION_TOLERANCE = 1e-10  # ‖h‖∞ of a projection onto the feet (m, rad)
-PROJECTION_ITERATIONS = 10
+PROJECTION_ITERATIONS = 20
 INFEASIBILITY_SHARE = 0.01  # a violation of 1 % of the weight costs one cost scale
 logger = logging.getLogger('mpm_ros')
 
@@ -435,40 +435,61 @@ class PostureProblem:
         """X1 ⊖ x0 in the tangent space at x0."""
         return np.asarray(pin.difference(self.model, x0, x1))
 
-    def project(self, x: FloatArray) -> FloatArray | None:
+    def project(self, x: FloatArray,
+                near: Linearization | None = None) -> FloatArray | None:
         """X moved onto both feet's targets (min-norm Gauss–Newton; joints at a bound held).
 
-        Returns None when the feet cannot be reached (a singular leg, a target out of reach).
+        With ``near`` (a linearization at a nearby point, e.g. where a line-search step
+        started), its feet Jacobian is kept for every iteration (a chord method: no Jacobian
+        is recomputed, one factorization serves them all) until that stops converging, then
+        Gauss–Newton proper takes over. Returns None when the feet cannot be reached (a
+        singular leg, a target out of reach).
         """
-        model, data = self.model, self._data
         q = np.array(x, dtype=float)
+        chord = self._feet_step(near.eq_jacobian, q) if near is not None else None
+        previous = math.inf
         for _ in range(PROJECTION_ITERATIONS):
-            pin.computeJointJacobians(model, data, q)
-            pin.updateFramePlacements(model, data)
-            errors, jacobians = [], []
-            for frame, target in zip(self.feet.frames, self.feet.targets):
-                local = target.actInv(data.oMf[frame])
-                errors.append(np.asarray(pin.log6(local).vector))
-                jacobians.append(pin.Jlog6(local) @ pin.getFrameJacobian(
-                    model, data, frame, pin.ReferenceFrame.LOCAL))
-            error = np.concatenate(errors)
+            error = self._feet_error(q)
             worst = float(np.abs(error).max())
             if not math.isfinite(worst):
                 return None
             if worst <= PROJECTION_TOLERANCE:
                 return q
-            free = np.ones(self.tangent_dim, dtype=bool)
-            joints = q[BASE_NQ:]
-            free[BASE_NV:] = (joints > self.lower) & (joints < self.upper)
-            jacobian = np.vstack(jacobians)[:, free]
-            try:
-                move = -jacobian.T @ np.linalg.solve(jacobian @ jacobian.T, error)
-            except np.linalg.LinAlgError:
+            if chord is None or worst > 0.1 * previous:
+                # Gauss–Newton at q when the chord slows down (or there is none).
+                pin.computeJointJacobians(self.model, self._data, q)
+                chord = self._feet_step(self.feet.linearize_at(self.model, self._data), q)
+            previous = worst
+            if chord is None:
                 return None
-            step = np.zeros(self.tangent_dim)
-            step[free] = move
-            q = self.integrate(q, step)
+            q = self.integrate(q, chord(error))
         return None
+
+    def _feet_error(self, q: FloatArray) -> FloatArray:
+        """The feet rows h(q): both feet's log6 errors (forward kinematics of the feet only)."""
+        model, data = self.model, self._data
+        pin.forwardKinematics(model, data, q)
+        return np.concatenate([
+            np.asarray(pin.log6(target.actInv(pin.updateFramePlacement(model, data, frame)))
+                       .vector) for frame, target in zip(self.feet.frames, self.feet.targets)])
+
+    def _feet_step(self, jacobian: FloatArray,
+                   q: FloatArray) -> Callable[[FloatArray], FloatArray] | None:
+        """H ↦ the min-norm step −J⁺h on the coordinates not held at a bound."""
+        free = np.ones(self.tangent_dim, dtype=bool)
+        joints = q[BASE_NQ:]
+        free[BASE_NV:] = (joints > self.lower) & (joints < self.upper)
+        rows = jacobian[:, free]
+        try:
+            pseudo_inverse = rows.T @ np.linalg.inv(rows @ rows.T)
+        except np.linalg.LinAlgError:
+            return None
+
+        def step(error: FloatArray) -> FloatArray:
+            move = np.zeros(self.tangent_dim)
+            move[free] = -pseudo_inverse @ error
+            return move
+        return step
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x: scaled cost, feet errors, COM edges and near pairs as groups."""
@@ -483,11 +504,16 @@ class PostureProblem:
                                          self.collisions.values(pairs)]),
             state=_State(kin, torque, pairs))
 
-    def linearize(self, evaluation: Evaluation, refine: bool) -> Linearization:
-        """Exact first derivatives at ``evaluation.x`` (+ the probed pieces with ``refine``)."""
+    def linearize(self, evaluation: Evaluation, refine: bool,
+                  curvature: bool = True) -> Linearization:
+        """Exact first derivatives at ``evaluation.x`` (+ the probed pieces with ``refine``).
+
+        ``curvature``: also the Gauss–Newton model of the cost (solvers that use no model of
+        their own); without it ``curvature`` is None.
+        """
         state: _State = evaluation.state
         kin = state.kin
-        torque = self.static_torque.linearize(kin, state.torque)
+        torque = self.static_torque.linearize(kin, state.torque, curvature)
         closeness = self.closeness.linearize(kin)
         _, eq_jacobian = self.feet.linearize(kin)
         com_values, com_jacobian = self.support.linearize(kin)
@@ -496,19 +522,51 @@ class PostureProblem:
             pieces = Pieces.concatenate([pieces, self.collisions.probe(kin, state.pairs,
                                                                        pieces)])
         piece_values, piece_jacobian = self.collisions.rows(kin, pieces)
-        residual = torque.residual_jacobian
-        curvature = 2.0 * residual.T @ residual
-        if self.closeness.weight > 0.0:
-            curvature += 2.0 * closeness.residual_jacobian.T @ closeness.residual_jacobian
+        model = None
+        if curvature:
+            residual = torque.residual_jacobian
+            model = 2.0 * residual.T @ residual
+            if self.closeness.weight > 0.0:
+                model += 2.0 * closeness.residual_jacobian.T @ closeness.residual_jacobian
+            model /= self.cost_scale
         return Linearization(
             evaluation=evaluation,
             gradient=(torque.gradient + closeness.gradient) / self.cost_scale,
-            curvature=curvature / self.cost_scale, eq_jacobian=eq_jacobian,
+            curvature=model, eq_jacobian=eq_jacobian,
             ineq=np.concatenate([com_values, piece_values]),
             ineq_jacobian=np.vstack([com_jacobian, piece_jacobian]),
             ineq_groups=np.concatenate([self._com_keys, pieces.pairs]).astype(np.int64),
             ineq_keys=np.concatenate([self._com_keys, pieces.keys]).astype(np.int64),
             state=_Rows(pieces))
+
+    def enrich(self, lin: Linearization, trial: Evaluation) -> Linearization:
+        """``lin`` plus the distance pieces a rejected trial step met (none: ``lin`` itself).
+
+        The witnesses of the pairs near their margin at the trial are smooth pieces that hold
+        anywhere; those the model did not have become rows at ``lin``'s point.
+        """
+        state: _State = trial.state
+        return self._with_pieces(lin, self.collisions.witnesses(
+            state.kin, self.collisions.near_margin(state.pairs)))
+
+    def adopt(self, lin: Linearization, other: Linearization) -> Linearization:
+        """``lin`` plus the distance pieces of ``other`` (at another point) it does not have."""
+        theirs: _Rows | None = other.state
+        return lin if theirs is None else self._with_pieces(lin, theirs.pieces)
+
+    def _with_pieces(self, lin: Linearization, found: Pieces) -> Linearization:
+        """``lin`` with the novel pieces of ``found`` as rows at its point."""
+        rows: _Rows = lin.state
+        new = self.collisions.novel(rows.pieces, found)
+        if not len(new):
+            return lin
+        here: _State = lin.evaluation.state
+        values, jacobian = self.collisions.rows(here.kin, new)
+        return replace(lin, ineq=np.concatenate([lin.ineq, values]),
+                       ineq_jacobian=np.vstack([lin.ineq_jacobian, jacobian]),
+                       ineq_groups=np.concatenate([lin.ineq_groups, new.pairs]).astype(np.int64),
+                       ineq_keys=np.concatenate([lin.ineq_keys, new.keys]).astype(np.int64),
+                       state=_Rows(Pieces.concatenate([rows.pieces, new])))
 
     # -- certificate and reference-solver protocols ----------------------------------------
 
@@ -517,7 +575,7 @@ class PostureProblem:
                             row_multipliers: FloatArray) -> FloatArray:
         """±∇f + J_hᵀν + Σ μ_r ∇g_r at x, the rows being ``reference``'s COM edges and pieces."""
         kin = self.kinematics.at(x, derivatives=True)
-        torque = self.static_torque.linearize(kin)
+        torque = self.static_torque.linearize(kin, curvature=False)
         gradient = sign * (torque.gradient + self.closeness.linearize(kin).gradient) / \
             self.cost_scale
         _, eq_jacobian = self.feet.linearize(kin)
@@ -552,7 +610,7 @@ class PostureProblem:
             group_values=np.concatenate([self.support.values(kin),
                                          self.collisions.values(pairs)]),
             state=_State(kin, torque, pairs))
-        return self.linearize(evaluation, False)
+        return self.linearize(evaluation, False, curvature=False)
 
     # -- results --------------------------------------------------------------------------
 

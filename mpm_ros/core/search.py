@@ -69,6 +69,8 @@ class RunConfig:
         maximization_share: the maximization gets at most this share of the budget.
         sqp: SQP tuning.
         local_solver: 'sqp' (the project's) or 'slsqp' (scipy's, the reference).
+        centre_solver: the local solver of Max-σ-Min's maximization (None: ``local_solver``);
+            comparing local solvers on the same starts needs the same local maximum.
         explore_from: (name, radians) of a posture to look around instead of the nominal
             (nominal sampling draws around it, Max-σ-Min maximizes from it); the nominal still
             fixes the feet and the closeness term. Empty: the nominal.
@@ -86,15 +88,16 @@ class RunConfig:
     maximization_share: float = 0.5
     sqp: SqpSettings = field(default_factory=SqpSettings)
     local_solver: str = 'sqp'
+    centre_solver: str | None = None
     explore_from: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         """Refuse impossible budgets, unknown strategies and solvers with a reason."""
         if self.strategy not in STRATEGIES:
             raise ConfigError(choices_message('strategy', self.strategy, STRATEGIES))
-        if self.local_solver not in LOCAL_SOLVERS:
-            raise ConfigError(choices_message('local solver', self.local_solver,
-                                              LOCAL_SOLVERS))
+        for solver in (self.local_solver, self.centre_solver or self.local_solver):
+            if solver not in LOCAL_SOLVERS:
+                raise ConfigError(choices_message('local solver', solver, LOCAL_SOLVERS))
         for name, value in self.explore_from:
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise InvalidInputError(f'explore_from joint {name!r} is {value!r}, not a '
@@ -384,8 +387,10 @@ class Search:
             run.request_id = run.pool.new_request()
 
         strategy = strategy_named(config.strategy)
+        _, centre_solver = self.problem(spec, config.centre_solver or config.local_solver,
+                                        config.sqp)
         centre, local_maximum, maximum_certificate = strategy.centre(
-            problem, solver, origin, t0 + config.maximization_share * config.budget_s,
+            problem, centre_solver, origin, t0 + config.maximization_share * config.budget_s,
             should_stop)
         maximization_s = time.monotonic() - t0 if local_maximum is not None else None
         if maximum_certificate is not None and not maximum_certificate.certified:

@@ -164,14 +164,24 @@ class SqpProblem(Protocol):
     def difference(self, x0: FloatArray, x1: FloatArray) -> FloatArray:
         """Return x1 ⊖ x0 in the tangent space at x0."""
 
-    def project(self, x: FloatArray) -> FloatArray | None:
-        """X moved onto h = 0 (or x itself when there are no equalities); None on failure."""
+    def project(self, x: FloatArray, near: Linearization | None = None) -> FloatArray | None:
+        """X moved onto h = 0 (or x itself when there are no equalities); None on failure.
+
+        ``near``: the linearization at a nearby point, whose Jacobian may serve.
+        """
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x."""
 
-    def linearize(self, evaluation: Evaluation, refine: bool) -> Linearization:
-        """Derivatives at ``evaluation.x``; ``refine`` adds the nonsmooth groups' pieces."""
+    def enrich(self, lin: Linearization, trial: Evaluation) -> Linearization:
+        """``lin`` plus the rows a rejected trial revealed (nonsmooth pieces), or ``lin``."""
+
+    def linearize(self, evaluation: Evaluation, refine: bool,
+                  curvature: bool = True) -> Linearization:
+        """Derivatives at ``evaluation.x``; ``refine`` adds the nonsmooth groups' pieces.
+
+        ``curvature``: the solver uses the cost's curvature model (else it may be None).
+        """
 
 
 @dataclass(frozen=True)
@@ -197,6 +207,7 @@ class SqpSettings:
         armijo: sufficient-decrease fraction of the line search.
         backtrack: step reduction factor of the line search.
         max_backtracks: trials per iteration before the solve counts as stalled.
+        max_enrichments: times one iteration may add the rows a rejected step revealed.
         initial_penalty: ρ_0 of the merit.
         elastic_penalty: slack price of the elastic QP, at least 10 ρ.
         regularization: δ added to the Gauss–Newton model's diagonal.
@@ -217,6 +228,7 @@ class SqpSettings:
     armijo: float = 1e-4
     backtrack: float = 0.5
     max_backtracks: int = 12
+    max_enrichments: int = 3
     initial_penalty: float = 1.0
     elastic_penalty: float = 10.0
     regularization: float = 1e-4
@@ -262,6 +274,7 @@ class SqpResult:
         refined: whether the refined linearization was in use at the end.
         elapsed_s: wall-clock time of the solve, seconds.
         hessian: the final quasi-Newton matrix (to warm-start a nearby solve), or None.
+        linearization: the last linearization (its pieces serve the certificate), or None.
 
     """
 
@@ -275,6 +288,7 @@ class SqpResult:
     refined: bool
     elapsed_s: float
     hessian: FloatArray | None = None
+    linearization: Linearization | None = None
 
     @property
     def converged(self) -> bool:
@@ -404,17 +418,18 @@ class SqpSolver:
                              evaluations=evaluations, kkt_residual=float(kkt),
                              violation=max(ev.eq_violation, ev.ineq_violation),
                              refined=refined, elapsed_s=time.monotonic() - start,
-                             hessian=None if use_curvature else bfgs)
+                             hessian=None if use_curvature else bfgs, linearization=lin)
 
         projected = problem.project(np.array(x0, dtype=float))
         x = projected if projected is not None else np.array(x0, dtype=float)
         ev = problem.evaluate(x)
         evaluations += 1
-        lin = problem.linearize(ev, refined)
+        lin = problem.linearize(ev, refined, use_curvature)
         if not lin.finite:
             return result(lin, 'nonfinite', 0, math.inf)
         penalty = s.initial_penalty
         box = s.max_step
+        enrichments = 0
         kkt = math.inf
         status: SqpStatus = 'iteration_limit'
         iteration = 0
@@ -454,7 +469,7 @@ class SqpSolver:
             quadratic = qp.objective(d)
             if removed > 0.0 and penalty * removed - quadratic < 0.5 * penalty * removed:
                 penalty = max(penalty, 2.0 * quadratic / removed)
-            accepted, tried, alpha = self._line_search(step, sign, penalty, removed)
+            accepted, tried, alpha, rejected = self._line_search(step, sign, penalty, removed)
             evaluations += tried
             # The step box follows the line search: what was accepted is where the model holds.
             longest = float(np.max(np.abs(d), initial=0.0))
@@ -465,8 +480,14 @@ class SqpSolver:
             if accepted is None:
                 if s.refine == 'adaptive' and not refined:
                     refined = True
-                    lin = problem.linearize(lin.evaluation, True)
+                    lin = problem.linearize(lin.evaluation, True, use_curvature)
                     continue
+                if refined and rejected is not None and enrichments < s.max_enrichments:
+                    enriched = problem.enrich(lin, rejected)
+                    if enriched is not lin:
+                        enrichments += 1
+                        lin = enriched
+                        continue
                 # No step helps: the point may still be stationary with better multipliers
                 # than this QP's (its step is where the model, not the problem, points).
                 best = first_order(lin, sign, step_lower, step_upper, s.ineq_tolerance * 10)[0]
@@ -475,7 +496,8 @@ class SqpSolver:
                     ev.eq_violation <= s.eq_tolerance and \
                     ev.ineq_violation <= s.ineq_tolerance else 'stalled'
                 break
-            new_lin = problem.linearize(accepted, refined)
+            enrichments = 0
+            new_lin = problem.linearize(accepted, refined, use_curvature)
             if not new_lin.finite:
                 return result(new_lin, 'nonfinite', iteration, kkt)
             if not use_curvature:
@@ -502,15 +524,16 @@ class SqpSolver:
             return math.inf
         return sign * ev.cost + penalty * ev.violation
 
-    def _trial(self, x: FloatArray, dx: FloatArray) -> Evaluation | None:
-        moved = self.problem.project(self.problem.integrate(x, dx))
+    def _trial(self, lin: Linearization, dx: FloatArray) -> Evaluation | None:
+        moved = self.problem.project(self.problem.integrate(lin.x, dx), lin)
         return None if moved is None else self.problem.evaluate(moved)
 
-    def _line_search(self, step: _Step, sign: float, penalty: float,
-                     removed: float) -> tuple[Evaluation | None, int, float]:
+    def _line_search(self, step: _Step, sign: float, penalty: float, removed: float,
+                     ) -> tuple[Evaluation | None, int, float, Evaluation | None]:
         """Backtrack on the merit from the full step, with one second-order correction.
 
-        Returns the accepted evaluation (None if none), the trials made and the step length.
+        Returns the accepted evaluation (None if none), the trials made, the step length, and
+        the full step's evaluation when nothing was accepted (what the model missed).
         """
         s = self.settings
         lin, d = step.lin, step.solution.x
@@ -519,23 +542,26 @@ class SqpSolver:
         if not slope < 0.0:
             slope = -1e-12
         alpha, tried = 1.0, 0
+        first: Evaluation | None = None
         for attempt in range(s.max_backtracks):
-            trial = self._trial(lin.x, alpha * d)
+            trial = self._trial(lin, alpha * d)
             tried += 1
             if trial is not None and \
                     self._merit(trial, sign, penalty) <= merit + s.armijo * alpha * slope:
-                return trial, tried, alpha
+                return trial, tried, alpha, None
+            if attempt == 0:
+                first = trial
             if attempt == 0 and trial is not None and trial.finite and \
                     trial.violation > lin.evaluation.violation:
                 corrected = self._second_order_correction(step, trial, penalty)
                 if corrected is not None:
-                    soc = self._trial(lin.x, corrected)
+                    soc = self._trial(lin, corrected)
                     tried += 1
                     if soc is not None and \
                             self._merit(soc, sign, penalty) <= merit + s.armijo * slope:
-                        return soc, tried, 1.0
+                        return soc, tried, 1.0, None
             alpha *= s.backtrack
-        return None, tried, 0.0
+        return None, tried, 0.0, first
 
     def _second_order_correction(self, step: _Step, trial: Evaluation,
                                  penalty: float) -> FloatArray | None:

@@ -124,7 +124,8 @@ class MaxSigmaMin:
         maximum = solver.solve(origin, 'maximize', deadline=deadline, should_stop=should_stop)
         if not np.all(np.isfinite(maximum.x)):
             return origin, maximum, None
-        return maximum.x, maximum, certify(problem, maximum.x, 'maximize')
+        return maximum.x, maximum, certify(problem, maximum.x, 'maximize',
+                                           hint=maximum.linearization)
 
     def start(self, problem: SearchProblem, centre: FloatArray, sigma: float,
               rng: np.random.Generator) -> FloatArray:
@@ -276,7 +277,7 @@ def _certificate(problem: SearchProblem, result: SqpResult) -> Certificate | Non
     if result.status in ('nonfinite', 'qp_failure', 'deadline') or \
             not np.all(np.isfinite(result.x)):
         return None
-    return certify(problem, result.x)
+    return certify(problem, result.x, hint=result.linearization)
 
 
 def _downhill(problem: SearchProblem, x: FloatArray, direction: FloatArray) -> FloatArray:

@@ -1,53 +1,132 @@
-"""``mpm-speed``: the speed benchmark of the posture engine (not a test).
+"""``mpm-speed``: the project's local solver against the SLSQP reference (a benchmark).
 
-Runs a strategy on the default robot (S1: biped stance, self-collision on, no obstacle) several
-times and prints the median of each figure over the repeats, measured in this one run:
-local solves per second, feasible distinct minima per second, time to the first feasible
-suggestion (from the call, maximization included) and maximization time.
+For each strategy and seed, runs the same search twice in this one process — once with the
+project's SQP, once with scipy's SLSQP (:mod:`mpm_ros.core.slsqp`) —, same problem, same starts
+(same seed, and Max-σ-Min's local maximum found by the project's solver in both), same budget,
+one worker, the two runs back to back so that the machine's load weighs on both alike. Every
+minimum either returns is certified the same way (:mod:`mpm_ros.core.certificate`). Prints,
+per strategy, the medians over the seeds of: certified minima per second, distinct certified
+minima, best and median cost, time to the first certified minimum (from the call,
+maximization included), and the ratio of the two solvers' rates; ``--json`` writes every run.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+import json
+import math
+import os
+from pathlib import Path
 import statistics
 
+from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import RunConfig, Search
-from mpm_ros.core.strategies import STRATEGIES
+from mpm_ros.core.search import RunConfig, RunResult, Search
+from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
+
+# S2 (paper section IV): a bar in front of the robot at chest height.
+BAR = Obstacle('bar', 'box', (0.1, 1.0, 0.1), position=(0.45, 0.0, 1.1))
+SCENARIOS = ('S1', 'S2')
+
+
+def scenario_spec(name: str) -> PostureSpec:
+    """S1 (no obstacle) or S2 (the bar) on the default robot."""
+    obstacles = (BAR,) if name == 'S2' else ()
+    return PostureSpec(str(default_config_path()), obstacles=obstacles)
+
+
+def run_row(result: RunResult, solver: str) -> dict[str, float | str | int | None]:
+    """The figures of one run."""
+    s = result.stats
+    costs = sorted(m.cost for m in result.minima)
+    return {
+        'strategy': result.strategy, 'solver': solver, 'seed': result.seed,
+        'elapsed_s': s.elapsed_s, 'local_solves': s.local_solves, 'certified': s.certified,
+        'stalled': s.stalled, 'distinct': s.distinct,
+        'certified_per_s': s.certified / s.elapsed_s,
+        'best': costs[0] if costs else None,
+        'median': statistics.median(costs) if costs else None,
+        'first_s': s.time_to_first_s, 'maximization_s': s.maximization_s,
+    }
+
+
+def _median(rows: Sequence[dict[str, float | str | int | None]], key: str) -> float:
+    values = [float(v) for r in rows if isinstance(v := r[key], (int, float))]
+    return statistics.median(values) if values else math.nan
+
+
+def summary(rows: Sequence[dict[str, float | str | int | None]],
+            strategies: Sequence[str], solvers: Sequence[str]) -> str:
+    """The table of medians (markdown), one line per strategy and solver."""
+    lines = ['| strategy | solver | certified minima / s | distinct certified | best cost | '
+             'median cost | first certified (s) | rate vs slsqp |',
+             '|---|---|---|---|---|---|---|---|']
+    for strategy in strategies:
+        rates = {}
+        for solver in solvers:
+            mine = [r for r in rows if r['strategy'] == strategy and r['solver'] == solver]
+            rates[solver] = _median(mine, 'certified_per_s')
+        for solver in solvers:
+            mine = [r for r in rows if r['strategy'] == strategy and r['solver'] == solver]
+            reference = rates.get('slsqp', math.nan)
+            ratio = rates[solver] / reference if reference > 0 else math.inf
+            lines.append(
+                f'| {strategy} | {solver} | {rates[solver]:.2f} | '
+                f'{_median(mine, "distinct"):.0f} | {_median(mine, "best"):.1f} | '
+                f'{_median(mine, "median"):.1f} | {_median(mine, "first_s"):.2f} | '
+                f'{ratio:.1f}× |')
+    return '\n'.join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Parse, run the repeats, print one line per repeat and the medians."""
-    parser = argparse.ArgumentParser(prog='mpm-speed', description=__doc__)
-    parser.add_argument('--strategy', choices=STRATEGIES, default='mpm')
-    parser.add_argument('--budget', type=float, default=5.0, help='seconds per repeat')
-    parser.add_argument('--repeats', type=int, default=5)
-    parser.add_argument('--workers', type=int, default=1)
+    """Parse, run every (seed, strategy, solver), print each run and the table of medians."""
+    parser = argparse.ArgumentParser(prog='mpm-speed', description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--strategies', default=','.join(STRATEGIES),
+                        help='comma-separated, from: ' + ', '.join(STRATEGIES))
+    parser.add_argument('--solvers', default=','.join(LOCAL_SOLVERS),
+                        help='comma-separated, from: ' + ', '.join(LOCAL_SOLVERS))
+    parser.add_argument('--budget', type=float, default=10.0, help='seconds per run')
+    parser.add_argument('--seeds', type=int, default=3)
+    parser.add_argument('--scenario', choices=SCENARIOS, default='S1')
+    parser.add_argument('--json', type=Path, help='write every run here')
     args = parser.parse_args(argv)
-    spec = PostureSpec(str(default_config_path()))
+    strategies = [s for s in args.strategies.split(',') if s]
+    solvers = [s for s in args.solvers.split(',') if s]
+    for name, chosen, valid in (('strategy', strategies, STRATEGIES),
+                                ('solver', solvers, LOCAL_SOLVERS)):
+        unknown = [c for c in chosen if c not in valid]
+        if unknown:
+            parser.error(f'unknown {name} {unknown[0]!r}; valid: {", ".join(valid)}')
+    spec = scenario_spec(args.scenario)
     search = Search()
     rows = []
     try:
         search.problem(spec)
-        for seed in range(args.repeats):
-            result = search.run(spec, RunConfig(strategy=args.strategy, budget_s=args.budget,
-                                                seed=seed, workers=args.workers))
-            s = result.stats
-            row = {'solves_per_s': s.local_solves / s.elapsed_s,
-                   'distinct_per_s': s.distinct / s.elapsed_s,
-                   'feasible_per_s': s.feasible / s.elapsed_s,
-                   'first_s': s.time_to_first_s if s.time_to_first_s is not None else float('nan'),
-                   'max_s': s.maximization_s or 0.0,
-                   'best': result.minima[0].cost if result.minima else float('nan')}
-            rows.append(row)
-            print(f'seed {seed}: ' + ', '.join(f'{k} {v:.3f}' for k, v in row.items()))
+        for seed in range(args.seeds):
+            for strategy in strategies:
+                for solver in solvers:
+                    # The project's solver finds Max-σ-Min's local maximum in both runs:
+                    # the same starts for both local solvers.
+                    result = search.run(spec, RunConfig(
+                        strategy=strategy, budget_s=args.budget, seed=seed, workers=1,
+                        local_solver=solver, centre_solver='sqp'))
+                    row = run_row(result, solver)
+                    rows.append(row)
+                    print(f'{strategy:8s} {solver:6s} seed {seed}: {row["certified"]} certified '
+                          f'({row["certified_per_s"]:.2f}/s) of {row["local_solves"]} solves, '
+                          f'{row["distinct"]} distinct, best {row["best"]}', flush=True)
     finally:
         search.close()
-    medians = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
-    print(f'median over {args.repeats} x {args.budget:g} s, {args.strategy}, '
-          f'{args.workers} worker(s): ' + ', '.join(f'{k} {v:.3f}' for k, v in medians.items()))
+    load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else math.nan
+    print(f'\n{args.scenario}, {args.budget:g} s per run, one worker, {args.seeds} seeds, '
+          f'medians; load average at the end {load:.2f}\n')
+    print(summary(rows, strategies, solvers))
+    if args.json:
+        args.json.write_text(json.dumps({'scenario': args.scenario, 'budget_s': args.budget,
+                                         'load_average': load, 'runs': rows}, indent=1))
 
 
 if __name__ == '__main__':

@@ -18,7 +18,9 @@ nearest points can sit at either end). Rows are therefore pieces:
 * with ``refine``, the *probed pieces* of the pairs within ``probe_band`` of their margin
   (slots 1–4): the nearest points after tilting the second body by ±``PROBE_ANGLE`` about the
   two axes orthogonal to the normal, through the witness point — the other pieces a small
-  motion would make the nearest (the far end of a flat contact, the other edge of a face).
+  motion would make the nearest (the far end of a flat contact, the other edge of a face);
+* the pieces a rejected step met (slots 5–7, :meth:`Collisions.novel`): the witnesses at a
+  trial point that no piece of the model had predicted.
 
 Pieces are stored in their geometries' frames, so a piece can be evaluated at any q (the
 certificate differentiates the Lagrangian along fixed pieces). A bounding-sphere test discards
@@ -45,6 +47,7 @@ OBSTACLE_PREFIX = 'obstacle:'
 PROBE_ANGLE = 1e-3  # rad: large against GJK's 1e-7 m tolerance over a 0.1 m body
 PROBE_SLOTS = 4
 SLOTS_PER_PAIR = 8  # row key = SLOTS_PER_PAIR · pair + slot
+ENRICHMENT_SLOTS = (5, 6, 7)  # pieces learned from failed trial steps
 SAME_POINT_M = 1e-4  # probed pieces closer than this to a known one add nothing
 IntArray = npt.NDArray[np.intp]
 
@@ -255,6 +258,36 @@ class Collisions:
             normals.append(first.rotation.T @ np.array(result.normal))
         return Pieces(state.pairs, np.zeros(state.pairs.size, dtype=np.intp),
                       np.array(points_a), np.array(points_b), np.array(normals))
+
+    def near_margin(self, state: PairState) -> PairState:
+        """The pairs of ``state`` within the probe band of their margin."""
+        close = state.distances < self.margin + self.probe_band
+        return PairState(state.pairs[close], state.distances[close])
+
+    def novel(self, known: Pieces, found: Pieces) -> Pieces:
+        """The pieces of ``found`` that are not already in ``known``, in enrichment slots.
+
+        A found piece is known when a piece of the same pair has both points within
+        ``SAME_POINT_M``; the new ones take slots 5, 6, 7 of their pair (at most three).
+        """
+        keep, slots = [], []
+        for i in range(len(found)):
+            pair = found.pairs[i]
+            same = known.pairs == pair
+            if np.any((np.abs(known.points_a[same] - found.points_a[i]).max(axis=1)
+                       < SAME_POINT_M) &
+                      (np.abs(known.points_b[same] - found.points_b[i]).max(axis=1)
+                       < SAME_POINT_M)):
+                continue
+            used = {int(s) for s in known.slots[same]} | \
+                {s for j, s in zip(keep, slots) if found.pairs[j] == pair}
+            free = [s for s in ENRICHMENT_SLOTS if s not in used]
+            if free:
+                keep.append(i)
+                slots.append(free[0])
+        chosen = np.array(keep, dtype=np.intp)
+        return Pieces(found.pairs[chosen], np.array(slots, dtype=np.intp),
+                      found.points_a[chosen], found.points_b[chosen], found.normals_a[chosen])
 
     def values(self, state: PairState) -> FloatArray:
         """Each near pair's group value, margin − d_k (metres)."""

@@ -58,6 +58,14 @@ class FeetPoses:
                               for m, f in zip(local, self.frames)])
         return values, jacobian
 
+    def linearize_at(self, model: pin.Model, data: pin.Data) -> FloatArray:
+        """The rows' Jacobian from ``data`` after ``computeJointJacobians`` (projection)."""
+        pin.updateFramePlacements(model, data)
+        return np.vstack([
+            pin.Jlog6(target.actInv(data.oMf[f])) @ pin.getFrameJacobian(
+                model, data, f, pin.ReferenceFrame.LOCAL)
+            for f, target in zip(self.frames, self.targets)])
+
     def pose_errors(self, kin: Kinematics) -> tuple[list[float], list[float]]:
         """Each foot's distance to its target (m) and rotation angle from it (rad)."""
         positions, rotations = [], []

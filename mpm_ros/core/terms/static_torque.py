@@ -264,8 +264,12 @@ class StaticTorque:
 
     # -- derivatives ----------------------------------------------------------------------
 
-    def linearize(self, kin: Kinematics, state: TorqueState | None = None) -> CostLinearization:
-        """Value, exact gradient and the Gauss–Newton residual Jacobian R (module docstring)."""
+    def linearize(self, kin: Kinematics, state: TorqueState | None = None,
+                  curvature: bool = True) -> CostLinearization:
+        """Value, exact gradient and the Gauss–Newton residual Jacobian R (module docstring).
+
+        Without ``curvature`` R is left empty (0 × nv): for solvers that do not use it.
+        """
         state = state if state is not None else self.evaluate(kin)
         model, data, q = self.model, self._data, kin.q
         tau = state.torques
@@ -276,6 +280,8 @@ class StaticTorque:
         dr = np.asarray(pin.computeStaticTorqueDerivatives(
             model, data, q, self.joint_forces(state.wrenches)))
         gradient = dr.T @ np.concatenate([state.equilibrium_multipliers, 2.0 * tau])
+        if not curvature:
+            return CostLinearization(state.value, gradient, np.zeros((0, dr.shape[1])))
         jc = self._foot_jacobians(kin)
         return CostLinearization(state.value, gradient,
                                  self._reduced_residual(jc, dr, state.active_rows))
