@@ -270,7 +270,8 @@ class Collisions:
         A found piece is known when a piece of the same pair has both points within
         ``SAME_POINT_M``; the new ones take slots 5, 6, 7 of their pair (at most three).
         """
-        keep, slots = [], []
+        keep: list[int] = []
+        slots: list[int] = []
         for i in range(len(found)):
             pair = found.pairs[i]
             same = known.pairs == pair
