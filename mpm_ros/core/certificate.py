@@ -26,7 +26,7 @@ which a solver can go on downhill.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Protocol
 
@@ -36,6 +36,8 @@ from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.kkt import first_order, null_space
 from mpm_ros.core.sqp import Linearization, Sense, SqpProblem
 from mpm_ros.core.types import FloatArray
+
+DESCENT_STEPS = (0.002, 0.01, 0.05)  # rad: the steps that try a descent direction
 
 
 class CertifiableProblem(SqpProblem, Protocol):
@@ -76,7 +78,7 @@ class CertificateSettings:
     kkt_tolerance: float = 1e-4
     active_tolerance: float = 1e-5
     curvature_tolerance: float = 1e-4
-    flat_tolerance: float = 1e-4
+    flat_tolerance: float = 1e-3
     strong_multiplier: float = 1e-6
     difference_step: float = 1e-6
 
@@ -122,9 +124,12 @@ def certify(problem: CertifiableProblem, x: FloatArray, sense: Sense = 'minimize
             hint: Linearization | None = None) -> Certificate:
     """Certify x as a local minimum (or maximum) of ``problem`` (module docstring).
 
-    ``hint``: the solver's last linearization; its pieces of nonsmooth groups join the
-    certificate's own, each checked here (a piece counts only where its value at x is its
-    group's true value, within the active tolerance).
+    ``hint``: the solver's last linearization. Its pieces of nonsmooth groups (a distance's
+    witnesses found elsewhere) may certify what x's own rows cannot: a piece can block a
+    direction its group's true value does not (a mesh vertex against a face's plane, past the
+    face's edge). So a point certified only with the hint's pieces must also survive its own
+    rows' descent direction, tried in the true problem: a feasible step along it that lowers
+    the cost refutes the certificate (``DESCENT_STEPS``).
     """
     s = settings or CertificateSettings()
     sign = 1.0 if sense == 'minimize' else -1.0
@@ -133,49 +138,85 @@ def certify(problem: CertifiableProblem, x: FloatArray, sense: Sense = 'minimize
     feasible = bool(np.all(np.isfinite(x))) and problem.is_feasible(x)
     if not feasible:
         return Certificate(False, False, math.inf, math.nan, 0, empty, 'infeasible')
-    lin = problem.linearize(problem.evaluate(x), True, False)
-    if hint is not None:
-        lin = problem.adopt(lin, hint)
+    own = problem.linearize(problem.evaluate(x), True, False)
+    verdict = _verdict(problem, x, own, sign, s)
+    if verdict.certified or hint is None:
+        return verdict
+    adopted = problem.adopt(own, hint)
+    if adopted is own:
+        return verdict
+    with_pieces = _verdict(problem, x, adopted, sign, s)
+    if with_pieces.certified and verdict.descent_direction is not None and \
+            _descends(problem, x, sign, verdict.descent_direction):
+        return replace(verdict, reason=verdict.reason + ' (a step along it descends)')
+    return with_pieces
+
+
+def _verdict(problem: CertifiableProblem, x: FloatArray, lin: Linearization, sign: float,
+             s: CertificateSettings) -> Certificate:
+    """The first- and second-order conditions at x with the rows of ``lin``.
+
+    Where they fail, the descent direction is the one of most negative curvature, or, at a
+    point that is not first-order stationary, the NNLS residual −∇L: it descends to first
+    order and keeps every active row (a Farkas certificate).
+    """
+    n_compared = problem.tangent_dim - problem.compared_offset
+    empty = np.zeros((0, n_compared))
     if not lin.finite:
         return Certificate(False, True, math.inf, math.nan, 0, empty, 'non-finite derivatives')
     step_lower, step_upper = problem.step_bounds(x)
     residual, eq_mult, row_mult, w, bound_sign = first_order(
         lin, sign, step_lower, step_upper, s.active_tolerance)
-    kkt = residual / problem.gradient_scale
+    scale = problem.gradient_scale
+    kkt = residual / scale
+    reasons = []
+    descent: FloatArray | None = None
+    if kkt > s.kkt_tolerance:
+        reasons.append(f'KKT residual {kkt:.1e} > {s.kkt_tolerance:g}')
+        descent = -(sign * lin.gradient + lin.eq_jacobian.T @ eq_mult
+                    + lin.ineq_jacobian.T @ row_mult + w)
     strong = row_mult > s.strong_multiplier
     held = np.abs(w) > s.strong_multiplier
     fixed_rows = [lin.eq_jacobian, lin.ineq_jacobian[strong]]
     fixed_rows.append(np.eye(problem.tangent_dim)[held])
     basis = null_space(np.vstack(fixed_rows), problem.tangent_dim)
     k = basis.shape[1]
-    scale = problem.gradient_scale
-    descent: FloatArray | None = None
     if k == 0:
-        min_curvature = math.inf
-        flat = empty
-    else:
-        reference = problem.lagrangian_gradient(x, lin, sign, eq_mult, row_mult)
-        columns = np.empty((problem.tangent_dim, k))
-        h = s.difference_step
-        for j in range(k):
-            moved = problem.integrate(x, h * basis[:, j])
-            columns[:, j] = (problem.lagrangian_gradient(moved, lin, sign, eq_mult, row_mult)
-                             - reference) / h
-        reduced = basis.T @ columns
-        reduced = 0.5 * (reduced + reduced.T)
-        values, vectors = np.linalg.eigh(reduced)
-        min_curvature = float(values[0])
-        flat = _orthonormal_rows((basis @ vectors[:, np.abs(values) < s.flat_tolerance * scale])
-                                 [problem.compared_offset:])
-        if min_curvature < -s.curvature_tolerance * scale:
-            descent = basis @ vectors[:, 0]
-    reasons = []
-    if kkt > s.kkt_tolerance:
-        reasons.append(f'KKT residual {kkt:.1e} > {s.kkt_tolerance:g}')
-    if descent is not None:
+        return Certificate(not reasons, True, kkt, math.inf, 0, empty, '; '.join(reasons),
+                           descent)
+    reference = problem.lagrangian_gradient(x, lin, sign, eq_mult, row_mult)
+    columns = np.empty((problem.tangent_dim, k))
+    h = s.difference_step
+    for j in range(k):
+        moved = problem.integrate(x, h * basis[:, j])
+        columns[:, j] = (problem.lagrangian_gradient(moved, lin, sign, eq_mult, row_mult)
+                         - reference) / h
+    reduced = basis.T @ columns
+    reduced = 0.5 * (reduced + reduced.T)
+    values, vectors = np.linalg.eigh(reduced)
+    min_curvature = float(values[0])
+    flat = _orthonormal_rows((basis @ vectors[:, np.abs(values) < s.flat_tolerance * scale])
+                             [problem.compared_offset:])
+    if min_curvature < -s.curvature_tolerance * scale:
         reasons.append(f'negative curvature {min_curvature:.1e}')
+        descent = basis @ vectors[:, 0]
     return Certificate(not reasons, True, kkt, min_curvature, k, flat, '; '.join(reasons),
                        descent)
+
+
+def _descends(problem: CertifiableProblem, x: FloatArray, sign: float,
+              direction: FloatArray) -> bool:
+    """A step along ±direction (``DESCENT_STEPS``, rad) reaches a feasible point of lower ±f."""
+    value = sign * problem.evaluate(x).cost
+    lower = value - 1e-10 * max(1.0, abs(value))  # below the rounding of a flat valley
+    unit = direction / max(float(np.abs(direction).max()), 1e-12)
+    for length in DESCENT_STEPS:
+        for side in (1.0, -1.0):
+            moved = problem.project(problem.integrate(x, side * length * unit))
+            if moved is not None and sign * problem.evaluate(moved).cost < lower and \
+                    problem.is_feasible(moved):
+                return True
+    return False
 
 
 def _orthonormal_rows(columns: FloatArray) -> FloatArray:

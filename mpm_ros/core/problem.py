@@ -67,8 +67,10 @@ from mpm_ros.core.types import (
 GRAVITY = 9.81
 LEVER_M = 0.1  # the cost scale is (m g · LEVER_M)²: the torque of the weight on 10 cm
 PROJECTION_TOLERANCE = 1e-10  # ‖h‖∞ of a projection onto the feet (m, rad)
-PROJECTION_ITERATIONS = 20
+PROJECTION_ITERATIONS = 30
+PROJECTION_STEP = 0.5  # rad: the longest step of the projection's damped Gauss–Newton
 INFEASIBILITY_SHARE = 0.01  # a violation of 1 % of the weight costs one cost scale
+PIECE_CHECK_STEP = 1e-4  # rad: the step that checks a piece found elsewhere still holds
 logger = logging.getLogger('mpm_ros')
 
 
@@ -437,33 +439,55 @@ class PostureProblem:
 
     def project(self, x: FloatArray,
                 near: Linearization | None = None) -> FloatArray | None:
-        """X moved onto both feet's targets (min-norm Gauss–Newton; joints at a bound held).
+        """X moved onto both feet's targets; None when they cannot be reached.
 
-        With ``near`` (a linearization at a nearby point, e.g. where a line-search step
-        started), its feet Jacobian is kept for every iteration (a chord method: no Jacobian
-        is recomputed, one factorization serves them all) until that stops converging, then
-        Gauss–Newton proper takes over. Returns None when the feet cannot be reached (a
-        singular leg, a target out of reach).
+        Near the feet (the trials of a line search) a chord method: the Jacobian of ``near``
+        (a linearization at a nearby point) serves every iteration, one factorization for all,
+        while it converges fast. Otherwise Levenberg–Marquardt: damped min-norm steps of at
+        most ``PROJECTION_STEP`` rad, a joint at a bound held only when the step pushes it out,
+        each step kept only if it reduces the error (else more damping).
         """
         q = np.array(x, dtype=float)
-        chord = self._feet_step(near.eq_jacobian, q) if near is not None else None
-        previous = math.inf
+        error = self._feet_error(q)
+        worst = float(np.abs(error).max())
+        if near is not None and math.isfinite(worst):
+            chord = self._feet_step(near.eq_jacobian, q, 0.0)
+            for _ in range(PROJECTION_ITERATIONS):
+                if worst <= PROJECTION_TOLERANCE or chord is None:
+                    break
+                moved = self.integrate(q, chord(error))
+                moved_error = self._feet_error(moved)
+                moved_worst = float(np.abs(moved_error).max())
+                if not moved_worst <= 0.1 * worst:
+                    break
+                q, error, worst = moved, moved_error, moved_worst
+        damping = 1e-9
         for _ in range(PROJECTION_ITERATIONS):
-            error = self._feet_error(q)
-            worst = float(np.abs(error).max())
             if not math.isfinite(worst):
                 return None
             if worst <= PROJECTION_TOLERANCE:
                 return q
-            if chord is None or worst > 0.1 * previous:
-                # Gauss–Newton at q when the chord slows down (or there is none).
-                pin.computeJointJacobians(self.model, self._data, q)
-                chord = self._feet_step(self.feet.linearize_at(self.model, self._data), q)
-            previous = worst
-            if chord is None:
+            pin.computeJointJacobians(self.model, self._data, q)
+            jacobian = self.feet.linearize_at(self.model, self._data)
+            while damping < 1e3:
+                step = self._feet_step(jacobian, q, damping)
+                if step is None:
+                    return None
+                move = step(error)
+                longest = float(np.abs(move).max())
+                if longest > PROJECTION_STEP:
+                    move *= PROJECTION_STEP / longest
+                moved = self.integrate(q, move)
+                moved_error = self._feet_error(moved)
+                moved_worst = float(np.abs(moved_error).max())
+                if moved_worst < worst:
+                    q, error, worst = moved, moved_error, moved_worst
+                    damping = max(1e-9, 0.1 * damping)
+                    break
+                damping *= 10.0
+            else:
                 return None
-            q = self.integrate(q, chord(error))
-        return None
+        return q if worst <= PROJECTION_TOLERANCE else None
 
     def _feet_error(self, q: FloatArray) -> FloatArray:
         """The feet rows h(q): both feet's log6 errors (forward kinematics of the feet only)."""
@@ -473,22 +497,41 @@ class PostureProblem:
             np.asarray(pin.log6(target.actInv(pin.updateFramePlacement(model, data, frame)))
                        .vector) for frame, target in zip(self.feet.frames, self.feet.targets)])
 
-    def _feet_step(self, jacobian: FloatArray,
-                   q: FloatArray) -> Callable[[FloatArray], FloatArray] | None:
-        """H ↦ the min-norm step −J⁺h on the coordinates not held at a bound."""
-        free = np.ones(self.tangent_dim, dtype=bool)
+    def _feet_step(self, jacobian: FloatArray, q: FloatArray,
+                   damping: float) -> Callable[[FloatArray], FloatArray] | None:
+        """The map h ↦ −Jᵀ(JJᵀ + δI)⁻¹h (δ = ``damping``), None when JJᵀ + δI is singular.
+
+        A joint at a bound is held when the step would push it beyond (the step is then
+        formed again without it).
+        """
         joints = q[BASE_NQ:]
-        free[BASE_NV:] = (joints > self.lower) & (joints < self.upper)
-        rows = jacobian[:, free]
-        try:
-            pseudo_inverse = rows.T @ np.linalg.inv(rows @ rows.T)
-        except np.linalg.LinAlgError:
+        base = np.zeros(BASE_NV, dtype=bool)
+        at_lower = np.concatenate([base, joints <= self.lower])
+        at_upper = np.concatenate([base, joints >= self.upper])
+
+        def inverse(rows: FloatArray) -> FloatArray | None:
+            try:
+                return np.asarray(rows.T @ np.linalg.inv(
+                    rows @ rows.T + damping * np.eye(rows.shape[0])))
+            except np.linalg.LinAlgError:
+                return None
+
+        full = inverse(jacobian)
+        if full is None:
             return None
+        full_inverse: FloatArray = full
 
         def step(error: FloatArray) -> FloatArray:
-            move = np.zeros(self.tangent_dim)
-            move[free] = -pseudo_inverse @ error
-            return move
+            move = -full_inverse @ error
+            pushed = (at_lower & (move < 0.0)) | (at_upper & (move > 0.0))
+            if not pushed.any():
+                return np.asarray(move)
+            free = ~pushed
+            reduced = inverse(jacobian[:, free])
+            held = np.zeros(self.tangent_dim)
+            if reduced is not None:
+                held[free] = -reduced @ error
+            return held
         return step
 
     def evaluate(self, x: FloatArray) -> Evaluation:
@@ -555,18 +598,45 @@ class PostureProblem:
         return lin if theirs is None else self._with_pieces(lin, theirs.pieces)
 
     def _with_pieces(self, lin: Linearization, found: Pieces) -> Linearization:
-        """``lin`` with the novel pieces of ``found`` as rows at its point."""
+        """``lin`` with the novel pieces of ``found`` that hold at its point, as rows there.
+
+        A piece found elsewhere holds here when the true distance is no larger than the
+        piece after a step that shrinks the piece (``PIECE_CHECK_STEP`` along −∇φ): then
+        φ >= margin is implied by d >= margin to first order, and a multiplier on it is one
+        the true constraint can carry.
+        """
         rows: _Rows = lin.state
         new = self.collisions.novel(rows.pieces, found)
         if not len(new):
             return lin
         here: _State = lin.evaluation.state
         values, jacobian = self.collisions.rows(here.kin, new)
+        holds = np.array([self._piece_holds(lin.x, new, i, jacobian[i])
+                          for i in range(len(new))], dtype=bool)
+        if not holds.any():
+            return lin
+        new = Pieces(new.pairs[holds], new.slots[holds], new.points_a[holds],
+                     new.points_b[holds], new.normals_a[holds])
+        values, jacobian = values[holds], jacobian[holds]
         return replace(lin, ineq=np.concatenate([lin.ineq, values]),
                        ineq_jacobian=np.vstack([lin.ineq_jacobian, jacobian]),
                        ineq_groups=np.concatenate([lin.ineq_groups, new.pairs]).astype(np.int64),
                        ineq_keys=np.concatenate([lin.ineq_keys, new.keys]).astype(np.int64),
                        state=_Rows(Pieces.concatenate([rows.pieces, new])))
+
+    def _piece_holds(self, x: FloatArray, pieces: Pieces, i: int, row: FloatArray) -> bool:
+        """The true distance of piece i's pair at x + t·row/‖row‖ is at most the piece's."""
+        norm = float(np.linalg.norm(row))
+        if not norm > 0.0:
+            return False
+        # The row is ∂(margin − φ): along it the piece shrinks.
+        moved = self.kinematics.at(self.integrate(x, PIECE_CHECK_STEP * row / norm), True)
+        piece = Pieces(pieces.pairs[i:i + 1], pieces.slots[i:i + 1], pieces.points_a[i:i + 1],
+                       pieces.points_b[i:i + 1], pieces.normals_a[i:i + 1])
+        value, _ = self.collisions.rows(moved, piece)
+        pair = [int(pieces.pairs[i])]
+        truth = self.collisions.values(self.collisions.evaluate_pairs(moved, pair))
+        return bool(truth[0] >= value[0] - 1e-9)
 
     # -- certificate and reference-solver protocols ----------------------------------------
 

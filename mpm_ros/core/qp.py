@@ -91,10 +91,10 @@ def _failed(qp: QpProblem, status: QpStatus) -> QpSolution:
 
 
 def _finite_data(qp: QpProblem) -> bool:
-    arrays = (qp.P, qp.c, qp.A_eq, qp.b_eq, qp.A_in, qp.b_in)
-    return all(bool(np.all(np.isfinite(a))) for a in arrays) and \
-        not np.any(np.isnan(qp.lower)) and not np.any(np.isnan(qp.upper)) and \
-        bool(np.all(qp.lower <= qp.upper))
+    # One sum per array: NaN or ±inf anywhere makes it non-finite.
+    total = float(qp.P.sum() + qp.c.sum() + qp.A_eq.sum() + qp.b_eq.sum() + qp.A_in.sum()
+                  + qp.b_in.sum())
+    return math.isfinite(total) and bool(np.all(qp.lower <= qp.upper))
 
 
 class QpSolver(Protocol):

@@ -9,7 +9,9 @@ x(v) = x₀ ⊕ v, with
 * the equalities h(x(v)) = 0 (the feet), the joint limits as bounds on v;
 * one inequality per group present near the start: the support polygon's edges and every
   collision pair within ``reach`` of its margin at x₀;
-* ``ftol`` 1e-9 and at most ``max_iterations`` iterations.
+* ``ftol`` 1e-9 and at most ``max_iterations`` iterations;
+* optionally a neighbourhood: |v_i| <= ``radius`` (a referee polishing a minimum asks whether
+  it can be improved nearby, not whether SLSQP's first long step lands in another basin).
 
 If, at SLSQP's answer, a pair outside the set has come within ``reach / 10`` of its margin, the
 solve starts again from there with that pair added (``rounds`` at most): the collision pairs
@@ -61,6 +63,7 @@ class SlsqpSettings:
     max_iterations: int = 200
     reach: float = 0.05
     rounds: int = 3
+    radius: float = math.inf
 
     def __post_init__(self) -> None:
         """Refuse non-positive settings."""
@@ -68,6 +71,9 @@ class SlsqpSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f'SlsqpSettings.{name} must be finite and > 0, got {value!r}')
+        if not self.radius > 0:
+            raise ConfigError(f'SlsqpSettings.radius must be > 0 (inf: no neighbourhood), '
+                              f'got {self.radius!r}')
 
 
 class _OutOfTimeError(Exception):
@@ -147,6 +153,7 @@ class SlsqpSolver:
                 raise _OutOfTimeError
 
         lower, upper = problem.step_bounds(base)
+        lower, upper = np.maximum(lower, -s.radius), np.minimum(upper, s.radius)
         bounds = [(lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None)
                   for lo, hi in zip(lower, upper)]
         constraints = [

@@ -209,6 +209,7 @@ class SqpSettings:
         max_backtracks: trials per iteration before the solve counts as stalled.
         max_enrichments: times one iteration may add the rows a rejected step revealed.
         initial_penalty: ρ_0 of the merit.
+        max_penalty: ρ never exceeds this (a larger one makes the elastic QP ill-conditioned).
         elastic_penalty: slack price of the elastic QP, at least 10 ρ.
         regularization: δ added to the Gauss–Newton model's diagonal.
 
@@ -230,6 +231,7 @@ class SqpSettings:
     max_backtracks: int = 12
     max_enrichments: int = 3
     initial_penalty: float = 1.0
+    max_penalty: float = 1e4
     elastic_penalty: float = 10.0
     regularization: float = 1e-4
 
@@ -241,6 +243,7 @@ class SqpSettings:
             'max_step': self.max_step, 'min_step': self.min_step,
             'initial_hessian': self.initial_hessian, 'max_curvature': self.max_curvature,
             'max_backtracks': self.max_backtracks, 'initial_penalty': self.initial_penalty,
+            'max_penalty': self.max_penalty,
             'elastic_penalty': self.elastic_penalty, 'regularization': self.regularization,
         }
         for name, value in positive.items():
@@ -338,6 +341,18 @@ def damped_bfgs(B: FloatArray, s: FloatArray, y: FloatArray,
         y = theta * y + (1.0 - theta) * Bs
         sy = float(s @ y)
     return B - np.outer(Bs, Bs) / sBs + np.outer(y, y) / sy
+
+
+def _well_conditioned(B: FloatArray, floor: float, condition: float = 1e8) -> FloatArray:
+    """B with its smallest eigenvalues raised to λ_max / ``condition`` (and >= 1e-3 floor).
+
+    Damped BFGS keeps B ≻ 0 but not well conditioned; the QP solvers need it to be.
+    """
+    values, vectors = np.linalg.eigh(B)
+    lowest = max(float(values[-1]) / condition, 1e-3 * floor)
+    if values[0] >= lowest:
+        return B
+    return np.asarray((vectors * np.maximum(values, lowest)) @ vectors.T)
 
 
 def group_model(lin: Linearization, rows: FloatArray) -> dict[int, float]:
@@ -445,7 +460,7 @@ class SqpSolver:
                 hessian = bfgs
             step_lower, step_upper = problem.step_bounds(lin.x)
             qp = build_qp(lin, hessian, step_lower, step_upper, box, sign)
-            solution, _ = self._solve_qp(qp, penalty)
+            solution, relaxed = self._solve_qp(qp, penalty)
             if not solution.solved:
                 status = 'qp_failure'
                 break
@@ -458,17 +473,26 @@ class SqpSolver:
                 break
             row_mu = {int(k): float(m) for k, m in zip(lin.ineq_keys,
                                                        solution.ineq_multipliers) if m > 0.0}
-            largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
-            largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
-            penalty = max(1.1 * largest, 0.5 * (penalty + 1.1 * largest))
+            if not relaxed:
+                # Powell's rule; an elastic QP's multipliers are its slack price, not the
+                # problem's, and would feed back into that price.
+                largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
+                largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
+                penalty = max(1.1 * largest, 0.5 * (penalty + 1.1 * largest))
+            else:
+                # The linearized constraints are inconsistent: feasibility first.
+                penalty *= 2.0
             step = _Step(lin, hessian, qp, solution)
             step.model_groups = group_model(lin, lin.ineq + lin.ineq_jacobian @ d)
             model_violation = float(np.abs(ev.eq + lin.eq_jacobian @ d).sum()) + \
                 sum(max(v, 0.0) for v in step.model_groups.values())
             removed = ev.violation - model_violation
             quadratic = qp.objective(d)
-            if removed > 0.0 and penalty * removed - quadratic < 0.5 * penalty * removed:
+            if not relaxed and removed > 0.0 and \
+                    penalty * removed - quadratic < 0.5 * penalty * removed:
+                # Enough weight on the violation the step removes for a descent direction.
                 penalty = max(penalty, 2.0 * quadratic / removed)
+            penalty = min(penalty, s.max_penalty)
             accepted, tried, alpha, rejected = self._line_search(step, sign, penalty, removed)
             evaluations += tried
             # The step box follows the line search: what was accepted is where the model holds.
@@ -505,6 +529,7 @@ class SqpSolver:
                     lagrangian_gradient(lin, sign, solution.eq_multipliers, row_mu)
                 bfgs = damped_bfgs(bfgs, problem.difference(lin.x, new_lin.x), y,
                                    s.max_curvature)
+                bfgs = _well_conditioned(bfgs, s.initial_hessian)
             lin = new_lin
         return result(lin, status, iteration, kkt)
 

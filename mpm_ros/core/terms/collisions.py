@@ -178,6 +178,9 @@ class Collisions:
             centers.append(np.asarray(geom.geometry.aabb_center, dtype=float).copy())
             radii.append(float(geom.geometry.aabb_radius))
         self._geom_centers = np.array(centers).reshape(-1, 3)
+        # Primitives are centred on their frame: their bounding spheres need no offset.
+        self._centred = bool(np.all(self._geom_centers == 0.0))
+        self._queried: FloatArray | None = None  # the q of the last batch of distance queries
         radius = np.array(radii)
         self._pair_radii = radius[self._first] + radius[self._second] if pairs else \
             np.zeros(0)
@@ -211,12 +214,16 @@ class Collisions:
         """Signed distances of every checked pair, metres."""
         self._place(kin)
         pin.computeDistances(self.geom_model, self._geom_data)
+        self._queried = kin.q
         return np.array([r.min_distance for r in self._geom_data.distanceResults])
 
     def candidates(self, kin: Kinematics, reach: float) -> IntArray:
         """Pairs whose bounding spheres are within ``reach`` (m) of each other."""
         oMg = kin.geometry_placements
-        centers = np.array([oMg[g].act(c) for g, c in enumerate(self._geom_centers)])
+        if self._centred:
+            centers = np.array([placement.translation for placement in oMg])
+        else:
+            centers = np.array([oMg[g].act(c) for g, c in enumerate(self._geom_centers)])
         gap = centers[self._first] - centers[self._second]
         return np.flatnonzero(np.sqrt(np.einsum('ij,ij->i', gap, gap)) - self._pair_radii
                               < reach)
@@ -228,12 +235,14 @@ class Collisions:
         self._place(kin)
         distances = np.array([pin.computeDistance(self.geom_model, self._geom_data,
                                                   int(k)).min_distance for k in candidates])
+        self._queried = kin.q
         near = distances < reach
         return PairState(candidates[near], distances[near])
 
     def evaluate_pairs(self, kin: Kinematics, pairs: Sequence[int]) -> PairState:
         """Exactly the pairs ``pairs``, in that order, and their distances."""
         self._place(kin)
+        self._queried = None
         chosen = np.asarray(pairs, dtype=np.intp)
         return PairState(chosen, np.array([pin.computeDistance(
             self.geom_model, self._geom_data, int(k)).min_distance for k in chosen]))
@@ -246,12 +255,18 @@ class Collisions:
         """
         if not state.pairs.size:
             return _no_pieces()
-        self._place(kin)
+        # The last queries were at this very point (the step the line search just accepted):
+        # their results are still in the query data.
+        fresh = self._queried is not None and np.array_equal(self._queried, kin.q)
+        if not fresh:
+            self._place(kin)
         oMg = kin.geometry_placements
+        results = self._geom_data.distanceResults
         points_a, points_b, normals = [], [], []
         for k in state.pairs:
             k = int(k)
-            result = pin.computeDistance(self.geom_model, self._geom_data, k)
+            result = results[k] if fresh else \
+                pin.computeDistance(self.geom_model, self._geom_data, k)
             first, second = oMg[int(self._first[k])], oMg[int(self._second[k])]
             points_a.append(first.actInv(np.array(result.getNearestPoint1())))
             points_b.append(second.actInv(np.array(result.getNearestPoint2())))
@@ -300,6 +315,7 @@ class Collisions:
         if not close.size:
             return _no_pieces()
         self._place(kin)
+        self._queried = None
         oMg = kin.geometry_placements
         found: list[tuple[int, int, FloatArray, FloatArray, FloatArray]] = []
         for i in close:
