@@ -122,8 +122,12 @@ class Client:
             String, f'{topic_prefix}robot_description',
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.explore_pub = self.node.create_publisher(
+            JointState, f'{target}/explore_from', RELIABLE)
         self.parameters = AsyncParameterClient(self.node, target)
         self.postures = Collector(self.node, JointTrajectory, f'{target}/postures')
+        self.suggestions = Collector(self.node, JointTrajectory, f'{target}/suggestions')
+        self.summaries = Collector(self.node, String, f'{target}/summary')
 
     def destroy(self) -> None:
         self.node.destroy_node()
@@ -132,7 +136,7 @@ class Client:
         """Wait for both services and for the node's subscriptions to match our publishers."""
         for client in (self.suggest_client, self.cancel_client):
             assert client.wait_for_service(timeout_sec=timeout), f'{client.srv_name} missing'
-        for pub in (self.joint_pub, self.marker_pub):
+        for pub in (self.joint_pub, self.marker_pub, self.explore_pub):
             wait_until(lambda p=pub: p.get_subscription_count() > 0, timeout,
                        f'a subscriber on {pub.topic_name}')
         wait_until(lambda: self.postures.subscription.get_publisher_count() > 0, timeout,
@@ -161,6 +165,34 @@ class Client:
 
     def publish_joints(self, names: list[str], positions: list[float]) -> None:
         self.joint_pub.publish(JointState(name=names, position=positions))
+
+    def publish_explore_from(self, names: list[str], positions: list[float]) -> None:
+        self.explore_pub.publish(JointState(name=names, position=positions))
+
+    def summary_of_run(self, run: int, timeout: float = DISCOVERY_TIMEOUT_S) -> dict[str, Any]:
+        """The ~/summary message of request ``run`` (decoded)."""
+        found: list[dict[str, Any]] = []
+
+        def arrived() -> bool:
+            found[:] = [doc for doc in (json.loads(m.data) for _, m in self.summaries.since(0))
+                        if doc.get('run') == run]
+            return bool(found)
+        wait_until(arrived, timeout, f'the summary of run {run}')
+        return found[-1]
+
+    def suggestions_of(self, summary: dict[str, Any],
+                       timeout: float = DISCOVERY_TIMEOUT_S) -> JointTrajectory:
+        """The ~/suggestions message published with ``summary`` (same stamp)."""
+        stamp = summary['stamp']
+        found: list[JointTrajectory] = []
+
+        def arrived() -> bool:
+            found[:] = [m for _, m in self.suggestions.since(0)
+                        if (m.header.stamp.sec, m.header.stamp.nanosec)
+                        == (stamp['sec'], stamp['nanosec'])]
+            return bool(found)
+        wait_until(arrived, timeout, 'the suggestions of a summary')
+        return found[-1]
 
     def publish_markers(self, *markers: Marker) -> None:
         self.marker_pub.publish(MarkerArray(markers=list(markers)))

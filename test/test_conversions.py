@@ -19,12 +19,15 @@ from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import OPTIONS
 from mpm_ros.core.problem import Posture, PostureSpec
 from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.selection import Suggestion
 from mpm_ros.ros.conversions import (
     MAX_MARKERS,
     apply_marker_array,
     check_robot_description,
     deserialize_bounded,
+    explore_from_joint_state,
     geometry_marker,
+    largest_changes,
     nominal_from_joint_state,
     obstacle_from_marker,
     posture_marker_ns,
@@ -33,6 +36,8 @@ from mpm_ros.ros.conversions import (
     postures_to_pose_array,
     postures_to_trajectory,
     request_spec,
+    suggestion_summaries,
+    suggestions_to_trajectory,
     to_json,
 )
 
@@ -111,6 +116,27 @@ def test_empty_joint_state_changes_nothing():
 
 
 # -- raw messages --------------------------------------------------------------------------
+
+
+def test_explore_from_is_matched_by_name_clamped_and_empty_clears():
+    values, warnings = explore_from_joint_state(joint_state(['c', 'a'], [0.5, 0.25]), NAMES,
+                                                LOWER, UPPER)
+    assert values == {'c': 0.5, 'a': 0.25} and warnings == []
+    values, warnings = explore_from_joint_state(joint_state(['a'], [7.0]), NAMES, LOWER, UPPER)
+    assert values == {'a': 1.0} and 'explore_from' in warnings[0] and 'clamped' in warnings[0]
+    assert explore_from_joint_state(joint_state([], []), NAMES, LOWER, UPPER) == ({}, [])
+
+
+@pytest.mark.parametrize('names, positions, reason', [
+    (['a', 'zz'], [0.1, 0.2], "unknown joints 'zz'"),
+    (['a'], [math.nan], 'non-finite'),
+    (['a', 'b'], [0.1], '2 names but 1 positions'),
+    (['a', 'a'], [0.1, 0.1], 'duplicate'),
+    ([], [0.1], '0 names but 1 positions'),
+])
+def test_explore_from_refused_as_a_whole(names, positions, reason):
+    with pytest.raises(InvalidInputError, match=reason):
+        explore_from_joint_state(joint_state(names, positions), NAMES, LOWER, UPPER)
 
 
 def test_deserialize_bounded_round_trip_and_refusals():
@@ -326,6 +352,35 @@ def test_postures_to_pose_array_and_joint_state():
     state = posture_to_joint_state(posture(1.0, 0.1), stamp, 'world')
     assert state.name == list(NAMES) and list(state.position) == [0.1, 0.2, 0.3]
     assert list(state.effort) == [1.0, -2.0, 3.0]
+
+
+def test_suggestions_keep_the_layout_of_postures_and_name_their_entry():
+    stamp = Time(sec=3)
+    postures = [posture(1.0, 0.1), posture(2.0, 0.4), posture(3.0, 0.9)]
+    chosen = [Suggestion(index=0, cost=1.0, cell_size=2, nearest=0.8),
+              Suggestion(index=2, cost=3.0, cell_size=1, nearest=0.8)]
+    msg = suggestions_to_trajectory(postures, chosen, NAMES, 'world', stamp)
+    assert msg.joint_names == list(NAMES) and msg.header.stamp == stamp
+    assert [p.time_from_start.sec for p in msg.points] == [1, 3]
+    assert list(msg.points[1].positions) == [0.9, 0.2, 0.3]
+    assert list(msg.points[1].effort) == [1.0, -2.0, 3.0]
+    assert not suggestions_to_trajectory(postures, [], NAMES, 'world', stamp).points
+
+
+def test_suggestion_summaries_share_changes_and_details():
+    nominal = posture(4.0, 0.0)
+    moved = Posture(**{**posture(1.0, 0.0).__dict__, 'positions': (0.1, -0.5, 0.3)})
+    (item,) = suggestion_summaries([moved], [Suggestion(0, 1.0, 3, math.inf)], nominal,
+                                   detailed=True)
+    assert item['rank'] == 1 and item['cost'] == 1.0 and item['nominal_share'] == 0.25
+    assert item['cell_size'] == 3 and item['nearest_rad'] is None
+    assert item['min_distance_m'] == 0.05 and item['com_margin_m'] == 0.02
+    assert item['largest_changes'] == [['b', -0.7], ['a', 0.1], ['c', 0.0]]
+    assert 'positions' not in item['posture'] and item['posture']['base_position'] == \
+        [0.0, 0.1, 1.0]
+    assert 'posture' not in suggestion_summaries([moved], [Suggestion(0, 1.0, 1, 1.0)],
+                                                 nominal)[0]
+    assert largest_changes(moved, nominal, count=1) == [('b', pytest.approx(-0.7))]
 
 
 def test_json_has_no_non_finite_numbers():

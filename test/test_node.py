@@ -30,7 +30,8 @@ from mpm_ros.ros.node import PostureSuggester
 
 BUDGET_S = 1.0
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
-             'strategy': 'mpm', 'marker_postures': 10, 'marker_spacing': 1.5}
+             'strategy': 'mpm', 'marker_postures': 10, 'marker_spacing': 1.5,
+             'suggestions': 8, 'suggestion_cost_factor': 2.0}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
 
 
@@ -78,9 +79,16 @@ class Harness:
         self.client.publish_markers(*markers)
         self.wait_processed('obstacles')
 
+    def explore_from(self, names: list[str], positions: list[float]) -> None:
+        self.mark()
+        self.client.publish_explore_from(names, positions)
+        self.wait_processed('explore_from')
+
     def reset(self) -> None:
-        """No obstacles, the config's nominal posture, the module's parameters."""
+        """No obstacles, the config's nominal posture and centre, the module's parameters."""
         self.markers(marker('', action=Marker.DELETEALL))
+        if self.node.explore_from():
+            self.explore_from([], [])
         self.joints(list(NOMINAL), list(NOMINAL.values()))
         results = self.client.set_parameters(**OVERRIDES)
         assert all(r.successful for r in results), [r.reason for r in results]
@@ -492,3 +500,138 @@ def test_raw_garbage_does_not_leak_into_results(ros):
     ros.wait_processed('obstacles', 1, before)
     response, doc = ros.client.suggest()
     assert response.success and any('cannot deserialize' in w for w in doc['input_warnings'])
+
+
+# -- ~/suggestions, ~/summary, ~/status, ~/explore_from ------------------------------------
+
+
+def test_suggestions_are_entries_of_postures_and_the_summary_describes_them(ros):
+    client = ros.client
+    base_poses = Collector(client.node, PoseArray, '/posture_suggester/suggestion_base_poses')
+    all_poses = Collector(client.node, PoseArray, '/posture_suggester/posture_base_poses')
+    response, doc = client.suggest()
+    assert response.success, doc
+    summary = client.summary_of_run(doc['run'])
+    suggestions = client.suggestions_of(summary)
+    wait_until(lambda: len(client.postures.last().points) == doc['postures'], 10.0,
+               'the final postures')
+    postures = client.postures.last()
+    n = len(suggestions.points)
+    rule = doc['suggestion_rule']
+    in_band = [c for c in doc['costs'] if c <= rule['cost_limit'] + 1e-3]
+    assert n == min(8, len(in_band)) == len(doc['suggestions']) >= 1
+    assert rule['k'] == 8 and rule['cost_factor'] == 2.0
+    assert rule['cost_floor'] == pytest.approx(0.05 * doc['nominal_cost'], rel=1e-3)
+    assert suggestions.joint_names == postures.joint_names
+    ranks = [p.time_from_start.sec for p in suggestions.points]
+    assert ranks[0] == 1 and ranks == sorted(set(ranks))
+    assert ranks == [s['rank'] for s in doc['suggestions']]
+    for point, rank in zip(suggestions.points, ranks):
+        entry = postures.points[rank - 1]
+        assert list(point.positions) == list(entry.positions)
+        assert list(point.effort) == list(entry.effort)
+    # Base poses: one per suggestion, the pose of that entry of ~/posture_base_poses.
+    wait_until(lambda: base_poses.last() is not None
+               and base_poses.last().header.stamp == suggestions.header.stamp, 10.0,
+               'the suggestion base poses')
+    wait_until(lambda: len(all_poses.last().poses) == doc['postures'], 10.0, 'all base poses')
+    assert [p.position.z for p in base_poses.last().poses] == \
+        [all_poses.last().poses[r - 1].position.z for r in ranks]
+    first = doc['suggestions'][0]
+    assert first['cost'] == doc['best_cost']
+    assert first['nominal_share'] == pytest.approx(doc['best_cost'] / doc['nominal_cost'],
+                                                   rel=1e-3)
+    assert first['min_distance_m'] > 0 and len(first['largest_changes']) == 3
+    name, change = first['largest_changes'][0]
+    assert name in postures.joint_names and abs(change) > 0
+    # The topic's summary is the service's, with the scene and each posture's details.
+    assert summary['postures'] == doc['postures'] and summary['costs'] == doc['costs']
+    assert summary['explore_from'] is None and doc['explore_from'] is None
+    assert len(summary['support_polygon']) >= 3 and summary['obstacle_shapes'] == []
+    assert summary['nominal']['cost'] == pytest.approx(doc['nominal_cost'], rel=1e-6)
+    details = summary['suggestions'][0]['posture']
+    assert 'base_position' in details and 'positions' not in details
+
+
+def test_suggestion_count_and_band_are_parameters(ros):
+    assert all(r.successful for r in ros.client.set_parameters(suggestions=2))
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    assert len(doc['suggestions']) == min(2, doc['postures'])
+    assert len(ros.client.suggestions_of(ros.client.summary_of_run(doc['run'])).points) == \
+        len(doc['suggestions'])
+    assert all(r.successful for r in ros.client.set_parameters(suggestions=50,
+                                                               suggestion_cost_factor=1.0))
+    response, doc = ros.client.suggest()
+    assert response.success, doc
+    limit = doc['suggestion_rule']['cost_limit']
+    assert limit == pytest.approx(doc['best_cost'] + 0.05 * doc['nominal_cost'], rel=1e-3)
+    assert all(s['cost'] <= limit + 1e-3 for s in doc['suggestions'])
+
+
+@pytest.mark.parametrize('name, value', [('suggestions', 0), ('suggestions', 51),
+                                         ('suggestion_cost_factor', 0.5)])
+def test_bad_suggestion_parameters_are_refused(ros, name, value):
+    (result,) = ros.client.set_parameters(**{name: value})
+    assert not result.successful and 'range' in result.reason
+
+
+def test_explore_from_moves_the_centre_not_the_nominal_and_empty_clears_it(ros):
+    client = ros.client
+    exploring = Collector(client.node, JointState, '/posture_suggester/exploring_from')
+    nominal = Collector(client.node, JointState, '/posture_suggester/nominal')
+    response, doc = client.suggest()
+    assert served(response, doc), doc
+    nominal_before = nominal.wait(1)
+    centre = dict(NOMINAL, fl_knee_pitch=-0.6, fr_knee_pitch=-0.6)
+    ros.explore_from(list(centre), list(centre.values()))
+    assert ros.node.explore_from() == pytest.approx(centre)
+    wait_until(lambda: dict(zip(exploring.last().name, exploring.last().position)) == centre,
+               10.0, 'the echo on ~/exploring_from')
+    count = nominal.count()
+    response, doc = client.suggest()
+    assert served(response, doc), doc
+    assert doc['explore_from'] == pytest.approx(centre)
+    assert client.summary_of_run(doc['run'])['explore_from'] == pytest.approx(centre)
+    # The nominal (feet, closeness) is the operator's, unchanged.
+    after = nominal.wait(count + 1)
+    assert list(after.position) == list(nominal_before.position)
+    # It stays for the next runs, until an empty JointState clears it.
+    response, doc = client.suggest()
+    assert doc['explore_from'] == pytest.approx(centre)
+    ros.explore_from([], [])
+    assert ros.node.explore_from() == {}
+    wait_until(lambda: not exploring.last().name, 10.0, 'the cleared echo')
+    response, doc = client.suggest()
+    assert served(response, doc), doc
+    assert doc['explore_from'] is None
+
+
+@pytest.mark.parametrize('names, positions, reason', [
+    (['fl_knee_pitch', 'no_such_joint'], [0.1, 0.2], "unknown joints 'no_such_joint'"),
+    (['fl_knee_pitch'], [math.nan], 'non-finite'),
+    (['fl_knee_pitch', 'fr_knee_pitch'], [0.1], '2 names but 1 positions'),
+])
+def test_bad_explore_from_is_refused_and_the_centre_kept(ros, names, positions, reason):
+    ros.explore_from(['fl_knee_pitch'], [-0.5])
+    ros.explore_from(names, positions)
+    assert ros.node.explore_from() == {'fl_knee_pitch': -0.5}
+    response, doc = ros.client.suggest()
+    assert served(response, doc), doc
+    assert any(reason in w for w in doc['input_warnings']), doc['input_warnings']
+    assert doc['explore_from'] == {'fl_knee_pitch': -0.5}
+
+
+def test_status_reports_progress_then_the_outcome(ros):
+    status = Collector(ros.client.node, String, '/posture_suggester/status')
+    status.wait(1)
+    before = status.count()
+    response, doc = ros.client.suggest()
+    assert served(response, doc), doc
+    wait_until(lambda: json.loads(status.last().data).get('run') == doc['run']
+               and json.loads(status.last().data)['state'] == 'idle', 10.0, 'the final status')
+    states = [json.loads(m.data) for _, m in status.since(before)]
+    mine = [s for s in states if s.get('run') == doc['run']]
+    assert mine[0]['state'] == 'running' and mine[0]['budget_s'] == BUDGET_S
+    assert mine[-1]['state'] == 'idle' and f"{doc['postures']} postures" in mine[-1]['text']
+    assert mine[-1]['suggestions'] == len(doc['suggestions'])

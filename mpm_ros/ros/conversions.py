@@ -4,15 +4,16 @@ Everything here is a pure function of its arguments (no node, no graph), so it i
 DDS. Inputs come from the network and are untrusted: every function refuses or caps what it
 cannot use, and says why in a sentence the node logs and reports to the caller.
 
-* ``sensor_msgs/JointState`` -> nominal joint values by name (:func:`nominal_from_joint_state`).
+* ``sensor_msgs/JointState`` -> nominal joint values by name (:func:`nominal_from_joint_state`),
+  or the centre of the next runs' sampling (:func:`explore_from_joint_state`, stricter).
 * ``visualization_msgs/MarkerArray`` -> obstacles keyed by (ns, id), with RViz 2 semantics
   (:func:`apply_marker_array`).
 * ``std_msgs/String`` robot_description -> a URDF text safe to hand to the core
   (:func:`check_robot_description`).
-* Results -> ``trajectory_msgs/JointTrajectory``, ``geometry_msgs/PoseArray``,
-  ``sensor_msgs/JointState``, the ghost robots of ``~/posture_markers``
-  (``visualization_msgs/MarkerArray``, :func:`posture_markers`) and the JSON summary of the
-  service.
+* Results -> ``trajectory_msgs/JointTrajectory`` (all postures, or the chosen suggestions),
+  ``geometry_msgs/PoseArray``, ``sensor_msgs/JointState``, the ghost robots of
+  ``~/posture_markers`` (``visualization_msgs/MarkerArray``, :func:`posture_markers`) and the
+  JSON summary of the service (:func:`run_summary`, :func:`suggestion_summaries`).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from mpm_ros.core.options import problem_settings
 from mpm_ros.core.problem import Posture, PostureSpec
 from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
 from mpm_ros.core.search import RunResult
+from mpm_ros.core.selection import Suggestion
 from mpm_ros.core.shapes import PlacedShapes, local_box
 from mpm_ros.core.types import FloatArray
 
@@ -59,6 +61,8 @@ MAX_ROBOT_DESCRIPTION_BYTES = MAX_URDF_BYTES
 # Beyond this a quaternion is not a rounding error away from unit length: say so when
 # normalizing it.
 QUATERNION_NORM_TOLERANCE = 1e-3
+# Joints listed per suggestion as its largest changes from the nominal.
+LARGEST_CHANGES = 3
 
 SUPPORTED_MARKER_TYPES: dict[int, str] = {
     Marker.CUBE: 'CUBE', Marker.SPHERE: 'SPHERE', Marker.CYLINDER: 'CYLINDER'}
@@ -95,6 +99,43 @@ def deserialize_bounded(data: bytes, msg_type: type[MsgT], max_bytes: int, what:
 # -- JointState -> nominal posture -------------------------------------------------------------
 
 
+def _checked_joint_state(msg: JointState, max_names: int) -> None:
+    """Refuse a JointState that cannot be trusted as a whole (see the callers)."""
+    names = msg.name
+    positions = msg.position
+    if len(names) > max_names:
+        raise InvalidInputError(
+            f'JointState with {len(names)} names ignored: more than the {max_names} allowed')
+    if len(names) != len(positions):
+        raise InvalidInputError(
+            f'JointState ignored: {len(names)} names but {len(positions)} positions')
+    if len(set(names)) != len(names):
+        duplicates = sorted(n[:40] for n, count in Counter(names).items() if count > 1)
+        raise InvalidInputError(f'JointState ignored: duplicate joint names {duplicates[:5]}')
+    bad = [(n, p) for n, p in zip(names, positions) if not math.isfinite(p)]
+    if bad:
+        listed = ', '.join(f'{n!r}={p}' for n, p in bad[:5])
+        raise InvalidInputError(f'JointState ignored: non-finite positions {listed}')
+
+
+def _clamped(names: Sequence[str], positions: Sequence[float], index: Mapping[str, int],
+             lower: FloatArray, upper: FloatArray, what: str,
+             warnings: list[str]) -> dict[str, float]:
+    values: dict[str, float] = {}
+    for name, position in zip(names, positions):
+        i = index.get(name)
+        if i is None:
+            continue
+        value = float(position)
+        clamped = min(max(value, float(lower[i])), float(upper[i]))
+        if clamped != value:
+            warnings.append(
+                f'{what}: {name!r} = {value:.4f} rad is outside '
+                f'[{float(lower[i]):.4f}, {float(upper[i]):.4f}]; clamped to {clamped:.4f}')
+        values[name] = clamped
+    return values
+
+
 def nominal_from_joint_state(
     msg: JointState, joint_names: Sequence[str], lower: FloatArray, upper: FloatArray,
     max_names: int = MAX_JOINT_NAMES,
@@ -120,40 +161,48 @@ def nominal_from_joint_state(
         InvalidInputError: the message is refused (the message says why).
 
     """
-    names = msg.name
-    positions = msg.position
-    if len(names) > max_names:
-        raise InvalidInputError(
-            f'JointState with {len(names)} names ignored: more than the {max_names} allowed')
-    if len(names) != len(positions):
-        raise InvalidInputError(
-            f'JointState ignored: {len(names)} names but {len(positions)} positions')
-    if len(set(names)) != len(names):
-        duplicates = sorted(n[:40] for n, count in Counter(names).items() if count > 1)
-        raise InvalidInputError(f'JointState ignored: duplicate joint names {duplicates[:5]}')
-    bad = [(n, p) for n, p in zip(names, positions) if not math.isfinite(p)]
-    if bad:
-        listed = ', '.join(f'{n!r}={p}' for n, p in bad[:5])
-        raise InvalidInputError(f'JointState ignored: non-finite positions {listed}')
+    _checked_joint_state(msg, max_names)
     index = {name: i for i, name in enumerate(joint_names)}
-    values: dict[str, float] = {}
     warnings: list[str] = []
-    unknown = [n for n in names if n not in index]
+    unknown = [n for n in msg.name if n not in index]
     if unknown:
         shown = ', '.join(repr(n[:40]) for n in unknown[:5])
         more = f' and {len(unknown) - 5} more' if len(unknown) > 5 else ''
         warnings.append(f'JointState: unknown joints ignored: {shown}{more}')
-    for name, position in zip(names, positions):
-        i = index.get(name)
-        if i is None:
-            continue
-        value = float(position)
-        clamped = min(max(value, float(lower[i])), float(upper[i]))
-        if clamped != value:
-            warnings.append(
-                f'JointState: {name!r} = {value:.4f} rad is outside '
-                f'[{float(lower[i]):.4f}, {float(upper[i]):.4f}]; clamped to {clamped:.4f}')
-        values[name] = clamped
+    values = _clamped(msg.name, msg.position, index, lower, upper, 'JointState', warnings)
+    return values, warnings
+
+
+def explore_from_joint_state(
+    msg: JointState, joint_names: Sequence[str], lower: FloatArray, upper: FloatArray,
+    max_names: int = MAX_JOINT_NAMES,
+) -> tuple[dict[str, float], list[str]]:
+    """Read a ``~/explore_from`` JointState: the centre of the next runs' sampling, by name.
+
+    Stricter than the nominal: a joint the robot does not have refuses the whole message (a
+    centre meant for another robot must not be half applied), as do the nominal's reasons. An
+    empty message (no names) clears the centre: the runs sample around the nominal again. Values
+    outside the limits are clamped with a warning; joints left out take the nominal's values.
+
+    Returns:
+        The values by joint name (empty: back to the nominal) and the warnings.
+
+    Raises:
+        InvalidInputError: the message is refused (the message says why).
+
+    """
+    _checked_joint_state(msg, max_names)
+    index = {name: i for i, name in enumerate(joint_names)}
+    unknown = [n for n in msg.name if n not in index]
+    if unknown:
+        shown = ', '.join(repr(n[:40]) for n in unknown[:5])
+        more = f' and {len(unknown) - 5} more' if len(unknown) > 5 else ''
+        valid = ', '.join(joint_names[:4])
+        raise InvalidInputError(
+            f'explore_from ignored: unknown joints {shown}{more} (the robot has '
+            f'{len(joint_names)}: {valid}, ...)')
+    warnings: list[str] = []
+    values = _clamped(msg.name, msg.position, index, lower, upper, 'explore_from', warnings)
     return values, warnings
 
 
@@ -424,6 +473,83 @@ def posture_to_joint_state(posture: Posture, stamp: Time, frame_id: str = '') ->
                       effort=list(posture.torques))
 
 
+def suggestions_to_trajectory(postures: Sequence[Posture], suggestions: Sequence[Suggestion],
+                              joint_names: Sequence[str], frame_id: str,
+                              stamp: Time) -> JointTrajectory:
+    """Build ``~/suggestions``: the chosen postures, laid out as ``~/postures``.
+
+    Point i has the positions and torques of posture ``suggestions[i].index`` of ``postures``
+    and, as ``time_from_start``, that posture's rank in ``~/postures`` in seconds (1 = the
+    best): the suggestions are sorted by cost, so the points stay strictly increasing in time.
+    """
+    msg = JointTrajectory(header=Header(stamp=stamp, frame_id=frame_id),
+                          joint_names=list(joint_names))
+    for suggestion in suggestions:
+        posture = postures[suggestion.index]
+        msg.points.append(JointTrajectoryPoint(
+            positions=list(posture.positions), effort=list(posture.torques),
+            time_from_start=_duration(suggestion.index + 1)))
+    return msg
+
+
+def largest_changes(posture: Posture, nominal: Posture,
+                    count: int = LARGEST_CHANGES) -> list[tuple[str, float]]:
+    """The ``count`` joints that move most from the nominal: (name, change in rad), largest first.
+
+    Joints are matched by name; ties keep the model order.
+    """
+    reference = dict(zip(nominal.joint_names, nominal.positions))
+    changes = [(name, float(value) - reference[name])
+               for name, value in zip(posture.joint_names, posture.positions)
+               if name in reference]
+    changes.sort(key=lambda change: -abs(change[1]))
+    return changes[:count]
+
+
+# Fields of Posture.to_json() that ~/suggestions already carries (the rest are details).
+_CARRIED_BY_TRAJECTORY = ('joint_names', 'positions', 'torques')
+
+
+def suggestion_summaries(postures: Sequence[Posture], suggestions: Sequence[Suggestion],
+                         nominal: Posture, detailed: bool = False) -> list[dict[str, Any]]:
+    """Describe the suggestions for the JSON summary, in the order of ``~/suggestions``.
+
+    Each item: ``rank`` (its entry in ``~/postures``, 1 = the best), ``cost`` ((N·m)²),
+    ``nominal_share`` (cost / the nominal's cost), ``min_distance_m`` (the closest checked
+    pair), ``com_margin_m``, ``cell_size`` (minima it stands for), ``nearest_rad`` (joint-space
+    distance to the nearest other suggestion) and ``largest_changes`` ([joint, rad] from the
+    nominal, largest first). With ``detailed`` also ``posture``: every other field of the
+    posture's JSON (base pose, feet, ...), whatever the core reports.
+    """
+    out = []
+    for suggestion in suggestions:
+        posture = postures[suggestion.index]
+        share = posture.cost / nominal.cost if nominal.cost > 0.0 else None
+        item: dict[str, Any] = {
+            'rank': suggestion.index + 1,
+            'cost': _rounded(posture.cost, 3),
+            'nominal_share': _rounded(share),
+            'min_distance_m': _rounded(posture.min_distance, 5),
+            'com_margin_m': _rounded(posture.com_margin, 5),
+            'cell_size': suggestion.cell_size,
+            'nearest_rad': _rounded(suggestion.nearest),
+            'largest_changes': [[name, _rounded(change)]
+                                for name, change in largest_changes(posture, nominal)],
+        }
+        if detailed:
+            item['posture'] = {k: v for k, v in posture.to_json().items()
+                               if k not in _CARRIED_BY_TRAJECTORY}
+        out.append(item)
+    return out
+
+
+def obstacle_to_json(obstacle: Obstacle) -> dict[str, Any]:
+    """An obstacle as JSON: name, shape, dimensions (m), position (m), orientation_xyzw."""
+    return {'name': obstacle.name, 'shape': obstacle.shape,
+            'dimensions': list(obstacle.dimensions), 'position': list(obstacle.position),
+            'orientation_xyzw': list(obstacle.orientation_xyzw)}
+
+
 # -- results -> ghost robots (~/posture_markers) ---------------------------------------------
 
 # Posture k (1 = the cheapest) is drawn at its base pose shifted by (k - 1) * spacing along the
@@ -617,8 +743,10 @@ def to_json(document: Mapping[str, Any]) -> str:
 __all__ = [
     'MAX_JOINT_NAMES', 'MAX_JOINT_STATE_BYTES', 'MAX_MARKER_ARRAY_BYTES', 'MAX_MARKERS',
     'MAX_OBSTACLES', 'MAX_ROBOT_DESCRIPTION_BYTES', 'apply_marker_array',
-    'check_robot_description', 'cost_color', 'deserialize_bounded', 'geometry_marker',
-    'nominal_from_joint_state', 'obstacle_from_marker', 'obstacle_name', 'posture_marker_ns',
-    'posture_markers', 'posture_to_joint_state', 'postures_to_pose_array',
-    'postures_to_trajectory', 'request_spec', 'run_summary', 'to_json',
+    'check_robot_description', 'cost_color', 'deserialize_bounded', 'explore_from_joint_state',
+    'geometry_marker', 'largest_changes', 'nominal_from_joint_state', 'obstacle_from_marker',
+    'obstacle_name', 'obstacle_to_json', 'posture_marker_ns', 'posture_markers',
+    'posture_to_joint_state', 'postures_to_pose_array', 'postures_to_trajectory',
+    'request_spec', 'run_summary', 'suggestion_summaries', 'suggestions_to_trajectory',
+    'to_json',
 ]

@@ -1,11 +1,15 @@
 """The ``posture_suggester`` node: nominal posture and obstacles in, posture suggestions out.
 
 Subscriptions: ``nominal_joint_states`` (sensor_msgs/JointState), ``obstacles``
-(visualization_msgs/MarkerArray) and, with ``use_robot_description``, ``robot_description``
-(std_msgs/String, transient local). Services: ``~/suggest_postures`` and ``~/cancel``
-(std_srvs/Trigger). Publications (reliable, transient local, depth 1): ``~/postures``
-(trajectory_msgs/JointTrajectory), ``~/posture_base_poses`` (geometry_msgs/PoseArray),
-``~/nominal`` and ``~/local_maximum`` (sensor_msgs/JointState), ``~/posture_markers``
+(visualization_msgs/MarkerArray), ``~/explore_from`` (sensor_msgs/JointState: the centre of
+the next runs' sampling; empty: the nominal) and, with ``use_robot_description``,
+``robot_description`` (std_msgs/String, transient local). Services: ``~/suggest_postures`` and
+``~/cancel`` (std_srvs/Trigger). Publications (reliable, transient local, depth 1):
+``~/postures`` (trajectory_msgs/JointTrajectory), ``~/posture_base_poses``
+(geometry_msgs/PoseArray), ``~/suggestions`` and ``~/suggestion_base_poses`` (the k chosen
+postures, same layouts), ``~/nominal``, ``~/local_maximum`` and ``~/exploring_from``
+(sensor_msgs/JointState), ``~/summary`` and ``~/status`` (std_msgs/String, JSON: the last
+request's summary; the progress of the running one), ``~/posture_markers``
 (visualization_msgs/MarkerArray: ghost robots of the postures, for RViz or Foxglove).
 
 The node is thin: message validation lives in :mod:`mpm_ros.ros.conversions`, the search in
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
+import dataclasses
 import math
 import sys
 import threading
@@ -41,7 +46,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -53,6 +58,14 @@ from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_setti
 from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.search import RunResult, Search
+from mpm_ros.core.selection import (
+    DEFAULT_COST_FACTOR,
+    DEFAULT_SUGGESTIONS,
+    MAX_SUGGESTIONS,
+    SelectionRule,
+    Suggestion,
+    select_minima,
+)
 from mpm_ros.core.strategies import LocalSolve
 from mpm_ros.ros.conversions import (
     MAX_JOINT_STATE_BYTES,
@@ -64,13 +77,17 @@ from mpm_ros.ros.conversions import (
     apply_marker_array,
     check_robot_description,
     deserialize_bounded,
+    explore_from_joint_state,
     nominal_from_joint_state,
+    obstacle_to_json,
     posture_markers,
     posture_to_joint_state,
     postures_to_pose_array,
     postures_to_trajectory,
     request_spec,
     run_summary,
+    suggestion_summaries,
+    suggestions_to_trajectory,
     to_json,
 )
 from mpm_ros.ros.sigint import take_sigint
@@ -87,7 +104,10 @@ REPUBLISH_INTERVAL_S = 0.2
 MARKER_REPUBLISH_INTERVAL_S = 1.0
 SHUTDOWN_WAIT_S = 0.8
 SPIN_PERIOD_S = 0.1
-INPUT_TOPICS = ('nominal_joint_states', 'obstacles', 'robot_description')
+INPUT_TOPICS = ('nominal_joint_states', 'obstacles', 'robot_description', 'explore_from')
+# Suggestions may always cost up to the best plus this share of the nominal's cost (the floor
+# of mpm_ros.core.selection): a best cost near zero must not leave a single suggestion.
+SUGGESTION_NOMINAL_SHARE = 0.05
 
 RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -116,6 +136,12 @@ NODE_OPTIONS: tuple[Option, ...] = (
     Option('marker_postures', None, int, MAX_MARKER_POSTURES,
            'ghost robots drawn on ~/posture_markers, the cheapest first (0: only the status '
            'line)', low=0, high=100),
+    Option('suggestions', None, int, DEFAULT_SUGGESTIONS,
+           'postures chosen for ~/suggestions among those found: the cheapest, then the '
+           'farthest apart in joint space', low=1, high=MAX_SUGGESTIONS),
+    Option('suggestion_cost_factor', None, float, DEFAULT_COST_FACTOR,
+           'postures costing more than this times the best (plus 5 % of the nominal cost) '
+           'are never suggested', low=1.0, high=100.0),
 )
 PARAMETERS: dict[str, Option] = {o.name: o for o in NODE_OPTIONS[:1] + OPTIONS + NODE_OPTIONS[1:]
                                  if o.node}
@@ -142,11 +168,13 @@ class _AnytimePublisher:
     """Publishes the minima found so far while a request runs, and once at its end."""
 
     def __init__(self, node: PostureSuggester, problem: PostureProblem, frame_id: str,
-                 budget_s: float) -> None:
+                 budget_s: float, status: dict[str, Any]) -> None:
         self._node = node
         self._problem = problem
         self._frame_id = frame_id
-        self._deadline = time.monotonic() + budget_s
+        self._start = time.monotonic()
+        self._deadline = self._start + budget_s
+        self._status = status
         # Minimum.solve_index is unique within a run, and a minimum's x never changes.
         self._postures: dict[int, Posture] = {}
         self._last_publish: float | None = None
@@ -178,10 +206,15 @@ class _AnytimePublisher:
             self._last_publish = now
             self._node.publish_postures(postures, self._frame_id)
             self.published += 1
+            left = max(0.0, self._deadline - now)
+            self._node.publish_status(dict(
+                self._status, postures=len(postures), best_cost=round(postures[0].cost, 3),
+                elapsed_s=round(now - self._start, 3), left_s=round(left, 3),
+                text=f'searching: {len(postures)} postures, best {postures[0].cost:.0f} '
+                     f'(N·m)², {left:.1f} s left'))
             if self._last_markers is None or \
                     now - self._last_markers >= MARKER_REPUBLISH_INTERVAL_S:
                 self._last_markers = now
-                left = max(0.0, self._deadline - now)
                 self._node.publish_markers(
                     postures, self._frame_id, self._problem.robot,
                     f'searching: {len(postures)} postures, best {postures[0].cost:.0f} '
@@ -237,6 +270,8 @@ class PostureSuggester(Node):
         self._obstacles: dict[ObstacleKey, Obstacle] = {}
         self._robot_description: str | None = None
         self._robot: RobotModel | None = None
+        self._explore_from: dict[str, float] = {}
+        self._runs = 0
         self._input_warnings: deque[str] = deque(maxlen=INPUT_WARNINGS_KEPT)
         self._values: dict[str, Any] = {name: p.parameter_default
                                         for name, p in PARAMETERS.items()}
@@ -269,19 +304,31 @@ class PostureSuggester(Node):
         self.create_subscription(MarkerArray, 'obstacles', self._on_markers, OBSTACLE_QOS,
                                  callback_group=inputs, raw=True,
                                  qos_overriding_options=overrides)
+        self.create_subscription(JointState, '~/explore_from', self._on_explore_from,
+                                 JOINT_STATE_QOS, callback_group=inputs, raw=True,
+                                 qos_overriding_options=overrides)
         if self._values['use_robot_description']:
             self.create_subscription(String, 'robot_description', self._on_robot_description,
                                      ROBOT_DESCRIPTION_QOS, callback_group=description_group,
                                      raw=True)
         self._postures_pub = self.create_publisher(JointTrajectory, '~/postures', RESULT_QOS)
         self._poses_pub = self.create_publisher(PoseArray, '~/posture_base_poses', RESULT_QOS)
+        self._suggestions_pub = self.create_publisher(JointTrajectory, '~/suggestions',
+                                                      RESULT_QOS)
+        self._suggestion_poses_pub = self.create_publisher(PoseArray, '~/suggestion_base_poses',
+                                                           RESULT_QOS)
         self._nominal_pub = self.create_publisher(JointState, '~/nominal', RESULT_QOS)
         self._maximum_pub = self.create_publisher(JointState, '~/local_maximum', RESULT_QOS)
+        self._exploring_pub = self.create_publisher(JointState, '~/exploring_from', RESULT_QOS)
         self._markers_pub = self.create_publisher(MarkerArray, '~/posture_markers', RESULT_QOS)
+        self._summary_pub = self.create_publisher(String, '~/summary', RESULT_QOS)
+        self._status_pub = self.create_publisher(String, '~/status', RESULT_QOS)
         self.create_service(Trigger, '~/suggest_postures', self._on_suggest,
                             callback_group=requests)
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=cancels)
         robot_name = self._robot.config.name if self._robot else '(from robot_description)'
+        self._publish_exploring_from({})
+        self.publish_status({'state': 'idle', 'run': 0, 'text': 'ready: no request yet'})
         self.get_logger().info(
             f'ready: robot {robot_name}, strategy {self._values["strategy"]}, '
             f'budget {self._values["time_budget"]} s, {workers} worker(s)')
@@ -307,6 +354,11 @@ class PostureSuggester(Node):
         """Return a copy of the joint values received on nominal_joint_states."""
         with self._state_lock:
             return dict(self._nominal)
+
+    def explore_from(self) -> dict[str, float]:
+        """Return a copy of the centre set on ~/explore_from (empty: the nominal)."""
+        with self._state_lock:
+            return dict(self._explore_from)
 
     def received(self) -> dict[str, int]:
         """Count the messages each input topic has delivered (used or refused)."""
@@ -410,6 +462,23 @@ class PostureSuggester(Node):
             return warnings
         self._guarded('nominal_joint_states', work)
 
+    def _on_explore_from(self, data: bytes) -> None:
+        def work() -> list[str]:
+            msg = deserialize_bounded(data, JointState, MAX_JOINT_STATE_BYTES, 'explore_from')
+            robot = self._robot
+            if robot is None:
+                raise InvalidInputError(
+                    'explore_from ignored: no robot model yet (waiting for robot_description)')
+            values, warnings = explore_from_joint_state(msg, robot.joint_names, robot.lower,
+                                                        robot.upper)
+            order = {name: i for i, name in enumerate(robot.joint_names)}
+            values = dict(sorted(values.items(), key=lambda item: order[item[0]]))
+            with self._state_lock:
+                self._explore_from = values
+            self._publish_exploring_from(values)
+            return warnings
+        self._guarded('explore_from', work)
+
     def _on_markers(self, data: bytes) -> None:
         def work() -> list[str]:
             msg = deserialize_bounded(data, MarkerArray, MAX_MARKER_ARRAY_BYTES, 'MarkerArray')
@@ -460,9 +529,43 @@ class PostureSuggester(Node):
             postures, robot, frame_id, self.get_clock().now().to_msg(), spacing=spacing,
             max_postures=shown, status=status))
 
+    def publish_suggestions(self, postures: Sequence[Posture],
+                            suggestions: Sequence[Suggestion], frame_id: str) -> Any:
+        """Publish ``~/suggestions`` and ``~/suggestion_base_poses``; returns their stamp."""
+        stamp = self.get_clock().now().to_msg()
+        robot = self._robot
+        names = postures[0].joint_names if postures else (robot.joint_names if robot else ())
+        chosen = [postures[s.index] for s in suggestions]
+        self._suggestions_pub.publish(
+            suggestions_to_trajectory(postures, suggestions, names, frame_id, stamp))
+        self._suggestion_poses_pub.publish(postures_to_pose_array(chosen, frame_id, stamp))
+        return stamp
+
+    def publish_status(self, document: dict[str, Any]) -> None:
+        """Publish ``~/status``: the progress of the running request, or the last outcome."""
+        self._status_pub.publish(String(data=to_json(document)))
+
+    def _publish_summary(self, document: dict[str, Any], scene: dict[str, Any]) -> None:
+        try:
+            text = to_json({**document, **scene})
+        except (TypeError, ValueError) as exc:
+            text = to_json({'error': f'cannot encode the summary: {exc}', 'run': scene['run']})
+        self._summary_pub.publish(String(data=text))
+
+    def _publish_exploring_from(self, values: dict[str, float]) -> None:
+        self._exploring_pub.publish(JointState(
+            header=Header(stamp=self.get_clock().now().to_msg()), name=list(values),
+            position=list(values.values())))
+
     def _publish_joint_state(self, publisher: Any, posture: Posture, frame_id: str) -> None:
         publisher.publish(posture_to_joint_state(posture, self.get_clock().now().to_msg(),
                                                  frame_id))
+
+    def _withdraw(self, frame_id: str, robot: RobotModel) -> Any:
+        """Publish no postures and no suggestions (they may collide with the new input)."""
+        self.publish_postures([], frame_id)
+        self.publish_markers([], frame_id, robot, 'unusable input: no suggestions')
+        return self.publish_suggestions([], [], frame_id)
 
     # -- services -------------------------------------------------------------------------
 
@@ -503,46 +606,99 @@ class PostureSuggester(Node):
             values = dict(self._values)
             nominal = dict(self._nominal)
             obstacles = dict(self._obstacles)
+            explore = dict(self._explore_from)
             description = self._robot_description
             robot = self._robot
             input_warnings = list(self._input_warnings)
             self._input_warnings.clear()
             received = dict(self._received)
+            self._runs += 1
+            run = self._runs
         frame_id = values['world_frame']
         if robot is None:
             return False, {'error': 'no robot model yet: waiting for a message on '
                            'robot_description', 'input_warnings': input_warnings}
+        explore = self._usable_centre(explore, robot, input_warnings)
         options = from_parameters(values)
         spec, names = request_spec(options, nominal, obstacles, description, robot.joint_names)
-        config = run_config(options)
+        config = dataclasses.replace(run_config(options), explore_from=tuple(explore.items()))
+        status: dict[str, Any] = {'state': 'running', 'run': run, 'budget_s': config.budget_s,
+                                  'strategy': config.strategy, 'explore_from': bool(explore)}
+        self.publish_status(dict(status, postures=0, best_cost=None, elapsed_s=0.0,
+                                 left_s=config.budget_s,
+                                 text=f'searching ({config.budget_s:g} s budget)'))
+        scene: dict[str, Any] = {'run': run, 'frame_id': frame_id, 'robot': robot.config.name}
         try:
-            problem, _ = self._search.problem(spec)
+            problem, _ = self._search.problem(spec, config.local_solver, config.sqp)
+            nominal_posture = problem.posture(problem.nominal_x)
+            self._publish_joint_state(self._nominal_pub, nominal_posture, frame_id)
+            anytime = _AnytimePublisher(self, problem, frame_id, config.budget_s, status)
+            result = self._search.run(spec, config, on_solve=anytime.on_solve, cancel=cancel)
         except MpmError as exc:
             # Suggestions made before this input may collide with it: withdraw them.
-            self.publish_postures([], frame_id)
-            self.publish_markers([], frame_id, robot, 'unusable input: no suggestions')
-            return False, {'error': f'unusable input: {exc}', 'obstacles': names,
-                           'input_warnings': input_warnings}
-        nominal_posture = problem.posture(problem.nominal_x)
-        self._publish_joint_state(self._nominal_pub, nominal_posture, frame_id)
-        anytime = _AnytimePublisher(self, problem, frame_id, config.budget_s)
-        result = self._search.run(spec, config, on_solve=anytime.on_solve, cancel=cancel)
+            stamp = self._withdraw(frame_id, robot)
+            document: dict[str, Any] = {
+                'error': f'unusable input: {exc}', 'run': run, 'obstacles': names,
+                'explore_from': explore or None, 'input_warnings': input_warnings}
+            self._publish_summary(document, dict(scene, stamp=_stamp_json(stamp)))
+            self.publish_status({'state': 'idle', 'run': run, 'text': document['error']})
+            return False, document
         postures = anytime.finish(result.minima, result)
         maximum = result.local_maximum
         if maximum is not None and np.all(np.isfinite(maximum.x)):
             self._publish_joint_state(self._maximum_pub, problem.posture(maximum.x), frame_id)
+        rule = self._selection_rule(values, nominal_posture)
+        suggestions = select_minima(result.minima, rule)
+        stamp = self.publish_suggestions(postures, suggestions, frame_id)
         document = run_summary(result, postures, nominal_posture, names, len(spec.nominal_joints),
                                input_warnings, config.budget_s)
+        document['run'] = run
         document['inputs_received'] = received
+        document['explore_from'] = dict(result.explore_from) or None
+        document['suggestions'] = suggestion_summaries(postures, suggestions, nominal_posture)
+        document['suggestion_rule'] = {
+            'k': rule.k, 'cost_factor': rule.cost_factor, 'cost_floor': round(rule.cost_floor, 3),
+            'cost_limit': round(rule.cost_limit(postures[0].cost), 3) if postures else None}
         if anytime.error is not None:
             document['warnings'].append(anytime.error)
         document['warnings'] = document['warnings'][:INPUT_WARNINGS_KEPT]
+        stats = result.stats
+        found = f'{len(postures)} postures' if postures else 'no feasible posture'
+        outcome = (f'{found} in {stats.elapsed_s:.1f} s ({stats.local_solves} local solves, '
+                   f'stopped by {result.stop_reason}); {len(suggestions)} suggestions')
         if not postures:
-            document = {'error': f'no feasible posture found in {result.stats.elapsed_s:.2f} s '
-                        f'({result.stats.local_solves} local solves, stopped by '
+            document = {'error': f'no feasible posture found in {stats.elapsed_s:.2f} s '
+                        f'({stats.local_solves} local solves, stopped by '
                         f'{result.stop_reason})', **document}
-            return False, document
-        return True, document
+        self._publish_summary(document, dict(
+            scene, stamp=_stamp_json(stamp), joint_names=list(problem.joint_names),
+            nominal=nominal_posture.to_json(),
+            support_polygon=np.asarray(problem.support_hull).round(5).tolist(),
+            obstacle_shapes=[obstacle_to_json(o) for o in spec.obstacles],
+            suggestions=suggestion_summaries(postures, suggestions, nominal_posture,
+                                             detailed=True)))
+        self.publish_status({'state': 'idle', 'run': run, 'postures': len(postures),
+                             'suggestions': len(suggestions), 'text': outcome})
+        return bool(postures), document
+
+    def _usable_centre(self, explore: dict[str, float], robot: RobotModel,
+                       input_warnings: list[str]) -> dict[str, float]:
+        """The centre without joints the robot (changed since) does not have; cleared if so."""
+        known = set(robot.joint_names)
+        if all(name in known for name in explore):
+            return explore
+        input_warnings.append('explore_from cleared: it names joints the robot model does not '
+                              'have (the robot changed); sampling around the nominal')
+        with self._state_lock:
+            self._explore_from = {}
+        self._publish_exploring_from({})
+        return {}
+
+    @staticmethod
+    def _selection_rule(values: dict[str, Any], nominal: Posture) -> SelectionRule:
+        return SelectionRule(k=int(values['suggestions']),
+                             cost_factor=float(values['suggestion_cost_factor']),
+                             cost_floor=SUGGESTION_NOMINAL_SHARE * max(nominal.cost, 0.0))
 
     def _on_cancel(self, request: Trigger.Request,
                    response: Trigger.Response) -> Trigger.Response:
@@ -571,6 +727,10 @@ class PostureSuggester(Node):
         finally:
             if acquired:
                 self._run_lock.release()
+
+
+def _stamp_json(stamp: Any) -> dict[str, int]:
+    return {'sec': int(stamp.sec), 'nanosec': int(stamp.nanosec)}
 
 
 def main(args: list[str] | None = None) -> int:
