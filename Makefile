@@ -5,16 +5,29 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest bench clean
+.PHONY: run test lint typecheck pytest browser bench clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,viz,bench]'
+	$(BIN)/pip install --quiet -e '.[test,viz,bench,operator]'
 	touch $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/mpm-demo --png suggestions.png
+
+# The browser tests use Debian's chromium (playwright drives it; it downloads no browser).
+# Installed here when missing and possible (root with apt-get, as CI is); otherwise those tests
+# are skipped and say how to enable them.
+browser:
+	@if command -v chromium >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo 'installing chromium for the browser tests (apt-get)'; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	else \
+		echo 'chromium is missing and cannot be installed here (not root or no apt-get):' \
+		     'the browser tests will be skipped; enable them with: sudo apt-get install chromium'; \
+	fi
 
 lint: $(STAMP)
 	$(BIN)/ruff check mpm_ros test urdf setup.py
@@ -22,7 +35,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy mpm_ros
 
-pytest: $(STAMP)
+pytest: $(STAMP) browser
 	$(BIN)/python -m pytest -q
 
 test: lint typecheck pytest

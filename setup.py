@@ -19,17 +19,20 @@ install_requires = [
     'scipy==1.17.1',
     'numpy==2.4.6',
 ]
-# The core, the node and mpm-suggest without --png need neither: pictures and the benchmark
-# sweep are extras (make installs both for the main job and the tests).
+# The core, the node and mpm-suggest without --png need none of them: pictures, the benchmark
+# sweep and the operator's web page are extras (make installs them all for the main job and the
+# tests). The browser tests drive Debian's chromium with playwright (no browser download).
 extras_require = {
     'viz': ['matplotlib==3.11.2'],
     'bench': ['dask[distributed]==2026.11.0'],
+    'operator': ['viser==1.1.1', 'yourdfpy==0.0.60'],
     'test': [
         'pytest==9.2.0',
         'hypothesis==6.173.2',
         'ruff==0.17.7',
         'mypy==2.4.1',
         'ros-jazzy-domain-coordinator==0.12.0',
+        'playwright==1.65.2',
     ],
 }
 
@@ -56,6 +59,7 @@ setup(
             'mpm-speed = mpm_ros.tools.speed:main',
             'mpm_node = mpm_ros.ros.node:main',
             'mpm-demo = mpm_ros.ros.demo_client:main',
+            'mpm-operator = mpm_ros.ros.operator:main',
             'mpm-bench = mpm_ros.tools.bench:main',
             'mpm-soak = mpm_ros.tools.soak:main',
         ],

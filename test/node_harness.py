@@ -8,6 +8,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from typing import Any
@@ -196,3 +200,39 @@ class Client:
 
     def publish_markers(self, *markers: Marker) -> None:
         self.marker_pub.publish(MarkerArray(markers=list(markers)))
+
+
+class RosProcess:
+    """``python -m <module> --ros-args ...`` in its own process, its output kept."""
+
+    def __init__(self, module: str, namespace: str = '', **parameters: object) -> None:
+        args = [sys.executable, '-m', module, '--ros-args']
+        if namespace:
+            args += ['-r', f'__ns:=/{namespace}']
+        for name, value in parameters.items():
+            args += ['-p', f'{name}:={value}']
+        self.process = subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True)
+        self.output: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.output.append(line)
+
+    def log(self) -> str:
+        return ''.join(self.output)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout``; the exit status."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self._reader.join(timeout=5.0)
+        return self.process.returncode
