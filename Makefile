@@ -13,8 +13,10 @@ $(STAMP): setup.py setup.cfg package.xml
 	$(BIN)/pip install --quiet -e '.[test,viz,bench,operator]'
 	touch $(STAMP)
 
+# Starts the node and the operator page, asks for postures, draws them, prints the page's URL
+# and serves until Ctrl-C.
 run: $(STAMP)
-	$(BIN)/mpm-demo --png suggestions.png
+	$(BIN)/mpm-demo --png suggestions.png --operator
 
 # The browser tests use Debian's chromium (playwright drives it; it downloads no browser).
 # Installed here when missing and possible (root with apt-get, as CI is); otherwise those tests

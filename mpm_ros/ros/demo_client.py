@@ -13,7 +13,9 @@ This is also the reference for calling the node from any rclpy program:
 
 By default the node runs in a subprocess on a private ROS domain (loopback only), so the demo
 never talks to other ROS 2 programs on the machine; ``--attach`` uses a node already running in
-the current environment instead.
+the current environment instead. ``--operator`` also starts the operator page (``mpm-operator``
+in a subprocess), prints its URL and keeps both running until Ctrl-C; ``--screenshot OUT``
+saves a picture of that page (headless chromium) and stops instead.
 """
 
 from __future__ import annotations
@@ -38,7 +40,12 @@ DEMO_NOMINAL = {'fl_hip_pitch': 0.5, 'fr_hip_pitch': 0.5}  # arms swung back, of
 OBSTACLE_POSITION = (0.45, 0.0, 0.8)
 OBSTACLE_SCALE = (0.3, 0.8, 0.1)
 NODE = '/posture_suggester'
+OPERATOR = '/posture_operator'
 DISCOVERY_TIMEOUT_S = 30.0
+SCREENSHOT_SIZE = (1200, 720)
+CHROMIUM_ARGS = ['--no-sandbox', '--use-gl=swiftshader', '--enable-unsafe-swiftshader',
+                 '--disable-background-networking', '--disable-component-update',
+                 '--no-first-run', '--disable-dev-shm-usage']
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,15 +59,41 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--png', metavar='OUT', default=None,
                         help='save a gallery picture of what the node sent (nominal, local '
                              'maximum, suggestions) to this PNG')
+    parser.add_argument('--operator', action='store_true',
+                        help='also start the operator page, print its URL and keep the node '
+                             'and the page running until Ctrl-C')
+    parser.add_argument('--port', type=int, default=8080,
+                        help='port of the operator page (the next free one when taken)')
+    parser.add_argument('--screenshot', metavar='OUT', default=None,
+                        help='with the operator page: save a PNG of it (headless chromium) and '
+                             'stop instead of serving')
     return parser
 
 
 @contextlib.contextmanager
 def node_process(budget: float, workers: int) -> Iterator[subprocess.Popen[bytes]]:
     """``python -m mpm_ros.ros.node`` with the demo's parameters; stopped with SIGINT on exit."""
-    process = subprocess.Popen(
-        [sys.executable, '-m', 'mpm_ros.ros.node', '--ros-args', '-p', f'time_budget:={budget}',
-         '-p', f'workers:={workers}', '-p', 'seed:=1'], env=dict(os.environ))
+    with _ros_process('mpm_ros.ros.node', f'time_budget:={budget}', f'workers:={workers}',
+                      'seed:=1') as process:
+        yield process
+
+
+@contextlib.contextmanager
+def operator_process(port: int | None) -> Iterator[subprocess.Popen[bytes] | None]:
+    """``python -m mpm_ros.ros.operator`` on ``port`` (None: no page); SIGINT on exit."""
+    if port is None:
+        yield None
+        return
+    with _ros_process('mpm_ros.ros.operator', f'port:={port}') as process:
+        yield process
+
+
+@contextlib.contextmanager
+def _ros_process(module: str, *parameters: str) -> Iterator[subprocess.Popen[bytes]]:
+    args = [sys.executable, '-m', module, '--ros-args']
+    for parameter in parameters:
+        args += ['-p', parameter]
+    process = subprocess.Popen(args, env=dict(os.environ))
     try:
         yield process
     finally:
@@ -138,12 +171,50 @@ def save_gallery(path: str, doc: dict[str, Any], trajectory: Any,
     render_postures(problem, panels, path, reference_panels=references)
 
 
-def run_client(top: int, png: str | None = None) -> int:
+def save_screenshot(url: str, path: str) -> None:
+    """A PNG of the operator page as a browser shows it (headless Debian chromium)."""
+    import shutil
+
+    from playwright.sync_api import sync_playwright
+
+    executable = shutil.which('chromium') or shutil.which('chromium-browser')
+    if executable is None:
+        raise RuntimeError('no chromium on this machine (apt-get install chromium)')
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=executable, headless=True,
+                                             args=CHROMIUM_ARGS)
+        try:
+            width, height = SCREENSHOT_SIZE
+            page = browser.new_page(viewport={'width': width, 'height': height})
+            page.goto(url)
+            page.get_by_text('Suggestion 1 of').wait_for(timeout=60_000)
+            for button in page.locator('.mantine-Notification-closeButton').all():
+                button.click()  # the notice about software WebGL
+            page.wait_for_timeout(2500)  # the software renderer draws the scene
+            page.screenshot(path=path)
+        finally:
+            browser.close()
+
+
+def serve(url: str) -> None:
+    """Keep the node and the page running until Ctrl-C."""
+    print(f'operator page: {url}  (Ctrl-C stops the node and the page)', flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        print()
+
+
+def run_client(top: int, png: str | None = None, operator: bool = False,
+               screenshot: str | None = None) -> int:
     """Publish the demo inputs, call the service, print the suggestions; the exit status."""
     from geometry_msgs.msg import PoseArray
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
     from visualization_msgs.msg import Marker, MarkerArray
@@ -165,7 +236,7 @@ def run_client(top: int, png: str | None = None) -> int:
                 received.append(msg)
 
         node.create_subscription(JointTrajectory, f'{NODE}/postures', on_postures, latched)
-        latest: dict[str, Any] = {}  # the gallery's other inputs, by key
+        latest: dict[str, Any] = {}  # the gallery's other inputs and the page's URL, by key
 
         def keep(key: str) -> Any:
             def store(msg: Any) -> None:
@@ -179,8 +250,16 @@ def run_client(top: int, png: str | None = None) -> int:
             node.create_subscription(JointState, f'{NODE}/nominal', keep('nominal'), latched)
             node.create_subscription(JointState, f'{NODE}/local_maximum', keep('maximum'),
                                      latched)
+        if operator:
+            node.create_subscription(String, f'{OPERATOR}/url', keep('url'), latched)
         client = node.create_client(Trigger, f'{NODE}/suggest_postures')
-        spinner = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
+        def spin() -> None:
+            try:
+                rclpy.spin(node)
+            except ExternalShutdownException:
+                pass  # Ctrl-C: rclpy's handler shut the context down
+
+        spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()
 
         print(f'waiting for {NODE} ...', flush=True)
@@ -236,6 +315,17 @@ def run_client(top: int, png: str | None = None) -> int:
                 messages = dict(latest)
             save_gallery(png, doc, trajectory, messages)
             print(f'gallery of the suggestions: {png}')
+        if operator:
+            if not wait_until(lambda: 'url' in latest, DISCOVERY_TIMEOUT_S):
+                print(f'mpm-demo: the operator page did not start within '
+                      f'{DISCOVERY_TIMEOUT_S:.0f} s', file=sys.stderr)
+                return 1
+            url = latest['url'].data
+            if screenshot:
+                save_screenshot(url, screenshot)
+                print(f'screenshot of the operator page ({url}): {screenshot}')
+            else:
+                serve(url)
         return 0
     finally:
         node.destroy_node()
@@ -252,10 +342,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"mpm-demo: --png needs matplotlib: pip install 'mpm_ros[viz]' ({exc})",
                   file=sys.stderr)
             return 2
+    operator = args.operator or args.screenshot is not None
+    if operator:
+        try:
+            import mpm_ros.ros.operator_page  # noqa: F401 - fail before the node runs
+            if args.screenshot:
+                import playwright  # noqa: F401
+        except ImportError as exc:
+            print(f"mpm-demo: the operator page needs pip install 'mpm_ros[operator]' (and "
+                  f"'[test]' for --screenshot) ({exc})", file=sys.stderr)
+            return 2
+    port = args.port if operator else None
     if args.attach:
-        return run_client(args.top, args.png)
-    with private_domain(), node_process(args.budget, args.workers):
-        return run_client(args.top, args.png)
+        with operator_process(port):
+            return run_client(args.top, args.png, operator, args.screenshot)
+    with private_domain(), node_process(args.budget, args.workers), operator_process(port):
+        return run_client(args.top, args.png, operator, args.screenshot)
 
 
 if __name__ == '__main__':
