@@ -542,6 +542,7 @@ def test_suggestions_are_entries_of_postures_and_the_summary_describes_them(ros)
     assert first['nominal_share'] == pytest.approx(doc['best_cost'] / doc['nominal_cost'],
                                                    rel=1e-3)
     assert first['min_distance_m'] > 0 and len(first['largest_changes']) == 3
+    assert first['kkt_residual'] == doc['kkt_residuals'][0]
     name, change = first['largest_changes'][0]
     assert name in postures.joint_names and abs(change) > 0
     # The topic's summary is the service's, with the scene and each posture's details.

@@ -37,6 +37,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.errors import InvalidInputError, MpmError, RobotModelError
+from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import problem_settings
 from mpm_ros.core.problem import Posture, PostureSpec
@@ -511,15 +512,18 @@ _CARRIED_BY_TRAJECTORY = ('joint_names', 'positions', 'torques')
 
 
 def suggestion_summaries(postures: Sequence[Posture], suggestions: Sequence[Suggestion],
-                         nominal: Posture, detailed: bool = False) -> list[dict[str, Any]]:
+                         nominal: Posture, detailed: bool = False,
+                         minima: Sequence[Minimum] = ()) -> list[dict[str, Any]]:
     """Describe the suggestions for the JSON summary, in the order of ``~/suggestions``.
 
     Each item: ``rank`` (its entry in ``~/postures``, 1 = the best), ``cost`` ((N·m)²),
     ``nominal_share`` (cost / the nominal's cost), ``min_distance_m`` (the closest checked
     pair), ``com_margin_m``, ``cell_size`` (minima it stands for), ``nearest_rad`` (joint-space
     distance to the nearest other suggestion) and ``largest_changes`` ([joint, rad] from the
-    nominal, largest first). With ``detailed`` also ``posture``: every other field of the
-    posture's JSON (base pose, feet, ...), whatever the core reports.
+    nominal, largest first); with ``minima`` (the run's, in the order of ``postures``) also
+    ``kkt_residual`` (the certificate's relative first-order residual). With ``detailed`` also
+    ``posture``: every other field of the posture's JSON (base pose, feet, ...), whatever the
+    core reports.
     """
     out = []
     for suggestion in suggestions:
@@ -528,7 +532,7 @@ def suggestion_summaries(postures: Sequence[Posture], suggestions: Sequence[Sugg
         item: dict[str, Any] = {
             'rank': suggestion.index + 1,
             'cost': _rounded(posture.cost, 3),
-            'nominal_share': _rounded(share),
+            'nominal_share': _rounded(share, 6),
             'min_distance_m': _rounded(posture.min_distance, 5),
             'com_margin_m': _rounded(posture.com_margin, 5),
             'cell_size': suggestion.cell_size,
@@ -536,6 +540,8 @@ def suggestion_summaries(postures: Sequence[Posture], suggestions: Sequence[Sugg
             'largest_changes': [[name, _rounded(change)]
                                 for name, change in largest_changes(posture, nominal)],
         }
+        if suggestion.index < len(minima):
+            item['kkt_residual'] = _rounded(minima[suggestion.index].kkt_residual, 9)
         if detailed:
             item['posture'] = {k: v for k, v in posture.to_json().items()
                                if k not in _CARRIED_BY_TRAJECTORY}

@@ -655,7 +655,8 @@ class PostureSuggester(Node):
         document['run'] = run
         document['inputs_received'] = received
         document['explore_from'] = dict(result.explore_from) or None
-        document['suggestions'] = suggestion_summaries(postures, suggestions, nominal_posture)
+        document['suggestions'] = suggestion_summaries(postures, suggestions, nominal_posture,
+                                                       minima=result.minima)
         document['suggestion_rule'] = {
             'k': rule.k, 'cost_factor': rule.cost_factor, 'cost_floor': round(rule.cost_floor, 3),
             'cost_limit': round(rule.cost_limit(postures[0].cost), 3) if postures else None}
@@ -676,7 +677,7 @@ class PostureSuggester(Node):
             support_polygon=np.asarray(problem.support_hull).round(5).tolist(),
             obstacle_shapes=[obstacle_to_json(o) for o in spec.obstacles],
             suggestions=suggestion_summaries(postures, suggestions, nominal_posture,
-                                             detailed=True)))
+                                             detailed=True, minima=result.minima)))
         self.publish_status({'state': 'idle', 'run': run, 'postures': len(postures),
                              'suggestions': len(suggestions), 'text': outcome})
         return bool(postures), document
