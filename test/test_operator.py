@@ -108,6 +108,8 @@ def test_texts_of_the_page():
     assert changes_text(computed, result.nominal) == 'b -57°, a +0°'
     figures = figures_markdown(posture, result.nominal)
     assert '50 %' in figures and '12 mm' in figures and 'b +29°' in figures
+    small = ShownPosture(**{**posture.__dict__, 'details': {'nominal_share': 0.00714}})
+    assert '0.71 %' in figures_markdown(small, None)
     more = more_markdown(posture)
     assert 'kkt_residual: 1e-07' in more and 'cop_margins_m: [0.05, 0.04]' in more
     assert 'base_position' not in more and 'largest_changes' not in more

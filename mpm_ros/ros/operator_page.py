@@ -31,8 +31,8 @@ GHOST_RGBA = (0.45, 0.6, 0.95, 0.28)
 OBSTACLE_RGB = (200, 60, 40)
 OBSTACLE_OPACITY = 0.45
 SUPPORT_RGB = (20, 150, 60)
-CAMERA_POSITION = (2.1, -1.9, 1.45)
-CAMERA_LOOK_AT = (0.0, 0.0, 0.6)
+CAMERA_POSITION = (3.1, -2.7, 2.0)
+CAMERA_LOOK_AT = (0.2, 0.3, 1.0)
 # Fields of a suggestion's JSON shown on their own lines, or not listed under "more about this
 # posture" (the pose and the arrays are drawn or too long); every other field is listed
 # there, whatever the core reports.
@@ -178,7 +178,10 @@ def _cost(value: float | None) -> str:
 
 def _share(details: Mapping[str, Any]) -> str:
     share = details.get('nominal_share')
-    return f'{100.0 * float(share):.0f} %' if isinstance(share, (int, float)) else '–'
+    if not isinstance(share, (int, float)):
+        return '–'
+    percent = 100.0 * float(share)
+    return f'{percent:.0f} %' if percent >= 10.0 else f'{percent:.2g} %'
 
 
 def _closest(details: Mapping[str, Any]) -> str:
