@@ -42,12 +42,17 @@ from trajectory_msgs.msg import JointTrajectory
 
 from mpm_ros.core.errors import MpmError
 from mpm_ros.core.robot import default_config_path, load_robot_config
-from mpm_ros.ros.operator_page import (
-    OperatorPage,
-    PageCallbacks,
-    ShownPosture,
-    assemble_result,
-)
+
+try:  # viser and yourdfpy are the [operator] extra: main() says so when they are missing
+    from mpm_ros.ros.operator_page import (
+        OperatorPage,
+        PageCallbacks,
+        ShownPosture,
+        assemble_result,
+    )
+    _MISSING: ImportError | None = None
+except ImportError as exc:  # pragma: no cover - depends on the installation
+    _MISSING = exc
 
 NODE_NAME = 'posture_operator'
 SUGGESTER = '/posture_suggester'
@@ -378,6 +383,10 @@ class PostureOperator(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the page's node until SIGINT/SIGTERM; returns the exit status."""
+    if _MISSING is not None:
+        print(f"{NODE_NAME}: the page needs the [operator] extra: pip install 'mpm_ros[operator]' "
+              f'({_MISSING})', file=sys.stderr)
+        return 2
     rclpy.init(args=args)
     node: PostureOperator | None = None
     executor: MultiThreadedExecutor | None = None
