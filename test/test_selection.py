@@ -106,6 +106,14 @@ def test_expensive_minima_are_left_out_unless_the_floor_lets_them_in():
     assert len(select_suggestions(points, near_zero, SelectionRule(k=3, cost_floor=40.0))) == 2
 
 
+def test_the_rule_for_postures_floors_the_band_at_a_share_of_the_nominal_cost():
+    rule = SelectionRule.for_nominal(7486.0, k=3)
+    assert rule.k == 3 and rule.cost_floor == pytest.approx(374.3)
+    assert rule.cost_limit(41.0) == pytest.approx(41.0 + 374.3)
+    assert rule.cost_limit(3000.0) == 6000.0
+    assert SelectionRule.for_nominal(-1.0).cost_floor == 0.0
+
+
 def test_negative_costs_of_generic_functions():
     rule = SelectionRule(cost_factor=1.5)
     assert rule.cost_limit(-10.0) == -5.0

@@ -8,8 +8,9 @@ defaults in brackets (:class:`SelectionRule`):
        limit = best + max((cost_factor − 1) · |best|, cost_floor)       [cost_factor 2, floor 0]
 
    (with a non-negative best cost and no floor: within ``cost_factor`` times the best). The
-   floor keeps the band from collapsing when the best cost is about zero (the node sets it to
-   5 % of the nominal posture's cost). The cheapest minimum is always a candidate.
+   floor keeps the band from collapsing when the best cost is about zero: for postures,
+   :meth:`SelectionRule.for_nominal` sets it to 5 % of the nominal posture's cost (certified
+   minima of WAREC-1 cost about 1 % of it). The cheapest minimum is always a candidate.
 2. **Far apart.** Greedy farthest-point selection (the 2-approximation of k-centre) on the
    Euclidean joint-space distance (radians): start with the cheapest; then repeatedly add the
    candidate whose distance to its nearest chosen one is largest. Ties go to the cheaper, then
@@ -44,6 +45,8 @@ from mpm_ros.core.types import FloatArray
 DEFAULT_SUGGESTIONS = 8
 MAX_SUGGESTIONS = 50
 DEFAULT_COST_FACTOR = 2.0
+# The floor of the cost band for postures, as a share of the nominal posture's cost.
+NOMINAL_SHARE_FLOOR = 0.05
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,13 @@ class SelectionRule:
             raise ConfigError(f'cost_factor must be finite and >= 1, got {self.cost_factor!r}')
         if not (math.isfinite(self.cost_floor) and self.cost_floor >= 0.0):
             raise ConfigError(f'cost_floor must be finite and >= 0, got {self.cost_floor!r}')
+
+    @classmethod
+    def for_nominal(cls, nominal_cost: float, k: int = DEFAULT_SUGGESTIONS,
+                    cost_factor: float = DEFAULT_COST_FACTOR,
+                    share: float = NOMINAL_SHARE_FLOOR) -> SelectionRule:
+        """The rule for postures: the floor is ``share`` of the nominal's cost ((N·m)²)."""
+        return cls(k=k, cost_factor=cost_factor, cost_floor=share * max(float(nominal_cost), 0.0))
 
     def cost_limit(self, best: float) -> float:
         """The highest candidate cost when the cheapest costs ``best``."""
@@ -183,5 +193,6 @@ def select_minima(minima: Sequence[Minimum],
                               np.array([m.cost for m in minima]), rule)
 
 
-__all__ = ['DEFAULT_COST_FACTOR', 'DEFAULT_SUGGESTIONS', 'MAX_SUGGESTIONS', 'SelectionRule',
+__all__ = ['DEFAULT_COST_FACTOR', 'DEFAULT_SUGGESTIONS', 'MAX_SUGGESTIONS', 'NOMINAL_SHARE_FLOOR',
+           'SelectionRule',
            'Suggestion', 'select_minima', 'select_suggestions']

@@ -105,9 +105,6 @@ MARKER_REPUBLISH_INTERVAL_S = 1.0
 SHUTDOWN_WAIT_S = 0.8
 SPIN_PERIOD_S = 0.1
 INPUT_TOPICS = ('nominal_joint_states', 'obstacles', 'robot_description', 'explore_from')
-# Suggestions may always cost up to the best plus this share of the nominal's cost (the floor
-# of mpm_ros.core.selection): a best cost near zero must not leave a single suggestion.
-SUGGESTION_NOMINAL_SHARE = 0.05
 
 RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -697,9 +694,8 @@ class PostureSuggester(Node):
 
     @staticmethod
     def _selection_rule(values: dict[str, Any], nominal: Posture) -> SelectionRule:
-        return SelectionRule(k=int(values['suggestions']),
-                             cost_factor=float(values['suggestion_cost_factor']),
-                             cost_floor=SUGGESTION_NOMINAL_SHARE * max(nominal.cost, 0.0))
+        return SelectionRule.for_nominal(nominal.cost, k=int(values['suggestions']),
+                                         cost_factor=float(values['suggestion_cost_factor']))
 
     def _on_cancel(self, request: Trigger.Request,
                    response: Trigger.Response) -> Trigger.Response:
