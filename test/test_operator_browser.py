@@ -182,3 +182,8 @@ def test_pick_a_suggestion_with_the_keyboard_select_it_and_ask_for_more_like_it(
     assert nxt['explore_from'] == dict(zip(suggestions.joint_names, shown.positions))
     page.get_by_text(f'run {nxt["run"]}').first.wait_for()
     page.get_by_text('sampled around a chosen posture').wait_for()
+
+    # The page's process stops at once on SIGINT, even with a request of its own pending.
+    page.get_by_role('button', name='Suggest again').click()
+    page.get_by_text('asking').first.wait_for()
+    assert system.operator.stop(timeout=10.0) == 0, system.operator.log()

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Mapping
-from concurrent.futures import ThreadPoolExecutor
 import json
 import signal
 import sys
@@ -166,8 +165,8 @@ class PostureOperator(Node):
         self._centre_changed = threading.Condition(self._lock)
         self._seen_suggester = False
         self._last_status_line = ''
-        self._actions = ThreadPoolExecutor(max_workers=1, thread_name_prefix='operator')
         self._acting = threading.Lock()
+        self._stopping = threading.Event()
 
         self.page = OperatorPage(
             config.urdf_path, PageCallbacks(select=self._select, more_like_this=self._more,
@@ -202,8 +201,10 @@ class PostureOperator(Node):
         self._refresh_status()
 
     def close(self) -> None:
-        """Stop the web page and the action thread."""
-        self._actions.shutdown(wait=False, cancel_futures=True)
+        """Stop the web page; a running action gives up (its thread is a daemon)."""
+        self._stopping.set()
+        with self._centre_changed:
+            self._centre_changed.notify_all()
         self.page.stop()
 
     # -- the suggester's outputs ---------------------------------------------------------------
@@ -317,7 +318,13 @@ class PostureOperator(Node):
                       f'{self.resolve_topic_name("~/selected_posture")}')
 
     def _act(self, what: str, work: Any) -> None:
-        """Run a slow action (centre, then a request) on the action thread, one at a time."""
+        """Run a slow action (centre, then a request) in a thread of its own, one at a time.
+
+        A daemon thread: a request still running when the page stops must not keep the
+        process alive (its answer would never come).
+        """
+        if self._stopping.is_set():
+            return
         if not self._acting.acquire(blocking=False):
             self.page.say(f'{what}: still busy with the previous action')
             return
@@ -330,10 +337,7 @@ class PostureOperator(Node):
                 self.page.say(f'{what} failed: {exc}')
             finally:
                 self._acting.release()
-        try:
-            self._actions.submit(run)
-        except RuntimeError:  # shutting down
-            self._acting.release()
+        threading.Thread(target=run, name='operator-action', daemon=True).start()
 
     def _more(self, posture: ShownPosture) -> None:
         self._act('More like this', lambda: self._explore_then_ask(
@@ -356,6 +360,8 @@ class PostureOperator(Node):
         with self._centre_changed:
             while not (self._centre is not None and same_centre(self._centre, centre)):
                 now = time.monotonic()
+                if self._stopping.is_set():
+                    return
                 if now >= deadline:
                     self.page.say(f'{self.suggester} did not confirm the centre within '
                                   f'{CENTRE_CONFIRM_S:.0f} s (see its log); not asking')
@@ -373,9 +379,14 @@ class PostureOperator(Node):
         done = threading.Event()
         future = self._suggest_client.call_async(Trigger.Request())
         future.add_done_callback(lambda _: done.set())
-        if not done.wait(ANSWER_TIMEOUT_S):
-            self.page.say(f'no answer from {self.suggester} within {ANSWER_TIMEOUT_S:.0f} s')
-            return
+        deadline = time.monotonic() + ANSWER_TIMEOUT_S
+        while not done.wait(STATUS_PERIOD_S):
+            if self._stopping.is_set():
+                return
+            if time.monotonic() > deadline:
+                self.page.say(f'no answer from {self.suggester} within '
+                              f'{ANSWER_TIMEOUT_S:.0f} s')
+                return
         response = future.result()
         self.page.say(answer_text(response) if response is not None else
                       f'no answer from {self.suggester}')
