@@ -513,7 +513,8 @@ def test_suggestions_are_entries_of_postures_and_the_summary_describes_them(ros)
     assert response.success, doc
     summary = client.summary_of_run(doc['run'])
     suggestions = client.suggestions_of(summary)
-    wait_until(lambda: len(client.postures.last().points) == doc['postures'], 10.0,
+    wait_until(lambda: client.postures.last() is not None
+               and len(client.postures.last().points) == doc['postures'], 10.0,
                'the final postures')
     postures = client.postures.last()
     n = len(suggestions.points)
@@ -534,7 +535,8 @@ def test_suggestions_are_entries_of_postures_and_the_summary_describes_them(ros)
     wait_until(lambda: base_poses.last() is not None
                and base_poses.last().header.stamp == suggestions.header.stamp, 10.0,
                'the suggestion base poses')
-    wait_until(lambda: len(all_poses.last().poses) == doc['postures'], 10.0, 'all base poses')
+    wait_until(lambda: all_poses.last() is not None
+               and len(all_poses.last().poses) == doc['postures'], 10.0, 'all base poses')
     assert [p.position.z for p in base_poses.last().poses] == \
         [all_poses.last().poses[r - 1].position.z for r in ranks]
     first = doc['suggestions'][0]
@@ -587,8 +589,11 @@ def test_explore_from_moves_the_centre_not_the_nominal_and_empty_clears_it(ros):
     centre = dict(NOMINAL, fl_knee_pitch=-0.6, fr_knee_pitch=-0.6)
     ros.explore_from(list(centre), list(centre.values()))
     assert ros.node.explore_from() == pytest.approx(centre)
-    wait_until(lambda: dict(zip(exploring.last().name, exploring.last().position)) == centre,
-               10.0, 'the echo on ~/exploring_from')
+    def echoed() -> dict[str, float] | None:
+        last = exploring.last()
+        return None if last is None else dict(zip(last.name, last.position))
+
+    wait_until(lambda: echoed() == centre, 10.0, 'the echo on ~/exploring_from')
     count = nominal.count()
     response, doc = client.suggest()
     assert served(response, doc), doc
@@ -602,7 +607,7 @@ def test_explore_from_moves_the_centre_not_the_nominal_and_empty_clears_it(ros):
     assert doc['explore_from'] == pytest.approx(centre)
     ros.explore_from([], [])
     assert ros.node.explore_from() == {}
-    wait_until(lambda: not exploring.last().name, 10.0, 'the cleared echo')
+    wait_until(lambda: echoed() == {}, 10.0, 'the cleared echo')
     response, doc = client.suggest()
     assert served(response, doc), doc
     assert doc['explore_from'] is None

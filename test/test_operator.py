@@ -202,6 +202,12 @@ def test_the_page_waits_for_the_suggester_and_survives_its_restart(operator):
         'nothing to select: no suggestions (no result received yet)'
     operator.node.page.press('next')
     assert 'no suggestions' in operator.texts()['message']
+    # A late answer does not hide what was said since.
+    page = operator.node.page
+    asked = page.say('asking')
+    assert page.say_again(asked, 'answered') and operator.texts()['message'] == 'answered'
+    page.say('selected')
+    assert not page.say_again(asked, 'late') and operator.texts()['message'] == 'selected'
 
     suggester = operator.start_suggester()
     try:

@@ -375,7 +375,9 @@ class PostureOperator(Node):
         if not self._suggest_client.service_is_ready():
             self.page.say(f'cannot ask for {what}: waiting for {self.suggester}')
             return
-        self.page.say(f'asking {self.suggester} for {what} …')
+        # The answer comes after the result's topics: it must not hide what was said since
+        # (a Select on the new result).
+        asked = self.page.say(f'asking {self.suggester} for {what} …')
         done = threading.Event()
         future = self._suggest_client.call_async(Trigger.Request())
         future.add_done_callback(lambda _: done.set())
@@ -384,12 +386,12 @@ class PostureOperator(Node):
             if self._stopping.is_set():
                 return
             if time.monotonic() > deadline:
-                self.page.say(f'no answer from {self.suggester} within '
-                              f'{ANSWER_TIMEOUT_S:.0f} s')
+                self.page.say_again(asked, f'no answer from {self.suggester} within '
+                                    f'{ANSWER_TIMEOUT_S:.0f} s')
                 return
         response = future.result()
-        self.page.say(answer_text(response) if response is not None else
-                      f'no answer from {self.suggester}')
+        self.page.say_again(asked, answer_text(response) if response is not None else
+                            f'no answer from {self.suggester}')
 
 
 def main(args: list[str] | None = None) -> int:

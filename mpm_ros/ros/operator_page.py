@@ -311,6 +311,7 @@ class OperatorPage:
         self._result: ShownResult | None = None
         self._index = 0
         self._selected: tuple[tuple[int, int], int] | None = None  # (result stamp, rank)
+        self._said = 0
         self._shown_scene: tuple[int, int] | None = None
         self._obstacle_handles: list[Any] = []
         suggestion_urdf, ghost_urdf = load_urdf(urdf_path), load_urdf(urdf_path)
@@ -392,9 +393,20 @@ class OperatorPage:
         """Set the status line (connection, progress)."""
         self._status.content = text
 
-    def say(self, text: str) -> None:
-        """Set the message line (the answer to the last action)."""
-        self._message.content = text
+    def say(self, text: str) -> int:
+        """Set the message line (the answer to the last action); returns its number."""
+        with self._lock:
+            self._said += 1
+            self._message.content = text
+            return self._said
+
+    def say_again(self, number: int, text: str) -> bool:
+        """Replace message ``number`` with ``text``, unless something was said since."""
+        with self._lock:
+            if number != self._said:
+                return False
+            self._message.content = text
+            return True
 
     def current(self) -> tuple[ShownResult | None, int]:
         """The result shown and the index of the suggestion on screen."""
