@@ -10,6 +10,7 @@ tools). The names below are the core's public API::
 
 from mpm_ros.core import (
     STRATEGIES,
+    Certificate,
     ConfigError,
     FunctionSpec,
     InfeasibleNominalError,
@@ -29,21 +30,30 @@ from mpm_ros.core import (
     RunResult,
     RunStats,
     Search,
+    SelectionRule,
+    SlsqpSettings,
+    SlsqpSolver,
     SqpResult,
     SqpSettings,
     SqpSolver,
+    Suggestion,
+    certify,
     default_config_path,
     load_robot_config,
     parse_obstacle,
     run_search,
+    select_minima,
+    select_suggestions,
 )
 
 __version__ = '0.1.0'
 
 __all__ = [
-    'STRATEGIES', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError', 'InvalidInputError',
-    'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture', 'PostureProblem',
-    'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError', 'RunConfig',
-    'RunResult', 'RunStats', 'Search', 'SqpResult', 'SqpSettings', 'SqpSolver', '__version__',
-    'default_config_path', 'load_robot_config', 'parse_obstacle', 'run_search',
+    'STRATEGIES', 'Certificate', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError',
+    'InvalidInputError', 'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture',
+    'PostureProblem', 'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError',
+    'RunConfig', 'RunResult', 'RunStats', 'Search', 'SelectionRule', 'SlsqpSettings',
+    'SlsqpSolver', 'SqpResult', 'SqpSettings', 'SqpSolver', 'Suggestion', '__version__', 'certify',
+    'default_config_path', 'load_robot_config', 'parse_obstacle', 'run_search', 'select_minima',
+    'select_suggestions',
 ]

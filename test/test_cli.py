@@ -39,6 +39,22 @@ def test_json_document_has_the_documented_fields(tmp_path, capsys):
     assert costs == sorted(costs)
     printed = capsys.readouterr().out
     assert 'distinct certified minima' in printed
+    # The suggestions: ranks of returned postures, the cheapest first, marked in the table.
+    ranks = [s['rank'] for s in doc['suggestions']]
+    assert ranks and ranks[0] == 1 and len(set(ranks)) == len(ranks)
+    assert all(1 <= r <= len(doc['postures']) for r in ranks)
+    assert sum(s['cell_size'] for s in doc['suggestions']) <= len(doc['postures'])
+    assert '*   1 ' in printed and 'suggested: ' in printed
+
+
+def test_one_suggestion_is_the_cheapest(tmp_path, capsys):
+    out = tmp_path / 'run.json'
+    code = run(['--strategy', 'nominal', '--budget', '30', '--max-solves', '4', '--seed', '3',
+                '--workers', '1', '--suggestions', '1', '--json', str(out), '--quiet'])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert [s['rank'] for s in doc['suggestions']] == [1]
+    assert doc['suggestions'][0]['nearest_rad'] is None
 
 
 def test_obstacle_option_and_gravity_mode(capsys):
@@ -74,6 +90,8 @@ def robot_copy(tmp_path):
         "frame = 'rl_sole'", "frame = 'left_foot'"))], "unknown foot frame 'left_foot'; valid"),
     (lambda d: ['--budget', '0'], 'budget must be'),
     (lambda d: ['--budget', '-3'], 'budget must be'),
+    (lambda d: ['--suggestions', '0'], 'suggestions must be an integer in [1, 50]'),
+    (lambda d: ['--suggestion-cost-factor', '0.5'], 'cost_factor must be finite and >= 1'),
     (lambda d: ['--obstacle', 'box:0,0,nan,1,1,1'], '3 finite numbers'),
     (lambda d: ['--obstacle', 'cone:0,0,0,1'], 'SHAPE one of'),
     (lambda d: ['--obstacle', 'box:0.0,0.0,1.2,0.3,0.3,0.3'], 'in collision'),

@@ -7,6 +7,7 @@ local solver (``sqp``); the search (``strategies``, ``minima``, ``search``, ``wo
 ``options``, the user-facing options of the CLI and the node.
 """
 
+from mpm_ros.core.certificate import Certificate, certify
 from mpm_ros.core.errors import (
     ConfigError,
     InfeasibleNominalError,
@@ -21,13 +22,22 @@ from mpm_ros.core.obstacles import Obstacle, parse_obstacle
 from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
 from mpm_ros.core.search import RunConfig, RunResult, RunStats, Search, run_search
+from mpm_ros.core.selection import (
+    SelectionRule,
+    Suggestion,
+    select_minima,
+    select_suggestions,
+)
+from mpm_ros.core.slsqp import SlsqpSettings, SlsqpSolver
 from mpm_ros.core.sqp import SqpResult, SqpSettings, SqpSolver
 from mpm_ros.core.strategies import STRATEGIES, LocalSolve
 
 __all__ = [
-    'STRATEGIES', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError', 'InvalidInputError',
-    'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture', 'PostureProblem',
-    'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError', 'RunConfig',
-    'RunResult', 'RunStats', 'Search', 'SqpResult', 'SqpSettings', 'SqpSolver',
-    'default_config_path', 'load_robot_config', 'parse_obstacle', 'run_search',
+    'STRATEGIES', 'Certificate', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError',
+    'InvalidInputError', 'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture',
+    'PostureProblem', 'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError',
+    'RunConfig', 'RunResult', 'RunStats', 'Search', 'SelectionRule', 'SlsqpSettings',
+    'SlsqpSolver', 'SqpResult', 'SqpSettings', 'SqpSolver', 'Suggestion', 'certify',
+    'default_config_path', 'load_robot_config', 'parse_obstacle', 'run_search', 'select_minima',
+    'select_suggestions',
 ]

@@ -24,6 +24,7 @@ from typing import Any
 from mpm_ros.core.problem import ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import MAX_BUDGET_S, RunConfig
+from mpm_ros.core.selection import DEFAULT_COST_FACTOR, DEFAULT_SUGGESTIONS, MAX_SUGGESTIONS
 from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
 from mpm_ros.core.terms.static_torque import COST_MODES
 
@@ -154,6 +155,12 @@ OPTIONS: tuple[Option, ...] = (
            high=0.5),
     Option('self_collision', '--no-self-collision', bool, _PROBLEM.self_collision,
            'check robot-robot collision pairs'),
+    Option('suggestions', '--suggestions', int, DEFAULT_SUGGESTIONS,
+           'postures suggested among those found: the cheapest, then the farthest apart in '
+           'joint space', low=1, high=MAX_SUGGESTIONS),
+    Option('suggestion_cost_factor', '--suggestion-cost-factor', float, DEFAULT_COST_FACTOR,
+           'postures costing more than this times the best (plus 5 % of the nominal cost) '
+           'are never suggested', low=1.0, high=100.0),
 )
 BY_NAME: dict[str, Option] = {o.name: o for o in OPTIONS}
 

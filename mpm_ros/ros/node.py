@@ -59,9 +59,6 @@ from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.selection import (
-    DEFAULT_COST_FACTOR,
-    DEFAULT_SUGGESTIONS,
-    MAX_SUGGESTIONS,
     SelectionRule,
     Suggestion,
     select_minima,
@@ -133,12 +130,6 @@ NODE_OPTIONS: tuple[Option, ...] = (
     Option('marker_postures', None, int, MAX_MARKER_POSTURES,
            'ghost robots drawn on ~/posture_markers, the cheapest first (0: only the status '
            'line)', low=0, high=100),
-    Option('suggestions', None, int, DEFAULT_SUGGESTIONS,
-           'postures chosen for ~/suggestions among those found: the cheapest, then the '
-           'farthest apart in joint space', low=1, high=MAX_SUGGESTIONS),
-    Option('suggestion_cost_factor', None, float, DEFAULT_COST_FACTOR,
-           'postures costing more than this times the best (plus 5 % of the nominal cost) '
-           'are never suggested', low=1.0, high=100.0),
 )
 PARAMETERS: dict[str, Option] = {o.name: o for o in NODE_OPTIONS[:1] + OPTIONS + NODE_OPTIONS[1:]
                                  if o.node}

@@ -23,6 +23,7 @@ from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
 from mpm_ros.core.problem import PostureProblem, PostureSpec
 from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
+from mpm_ros.core.selection import SelectionRule, Suggestion, select_minima
 from mpm_ros.core.strategies import LocalSolve
 
 
@@ -108,8 +109,16 @@ class _Progress:
             self.stream.flush()
 
 
-def result_json(args: argparse.Namespace, problem: PostureProblem,
-                result: RunResult) -> dict[str, object]:
+def suggest(args: argparse.Namespace, problem: PostureProblem,
+            result: RunResult) -> tuple[Suggestion, ...]:
+    """The run's suggestions under ``--suggestions`` and ``--suggestion-cost-factor``."""
+    rule = SelectionRule.for_nominal(problem.cost(result.nominal_x), k=args.suggestions,
+                                     cost_factor=args.suggestion_cost_factor)
+    return select_minima(result.minima, rule)
+
+
+def result_json(args: argparse.Namespace, problem: PostureProblem, result: RunResult,
+                suggestions: Sequence[Suggestion] = ()) -> dict[str, object]:
     """The documented JSON document of a run (README; the run part from the core)."""
     return dict({
         'robot': problem.robot.config.name,
@@ -117,24 +126,33 @@ def result_json(args: argparse.Namespace, problem: PostureProblem,
         'config': str(args.robot_config),
         'budget_s': args.time_budget,
         'local_solver': args.local_solver,
-    }, **run_document(problem, result))
+    }, **run_document(problem, result), suggestions=[
+        {'rank': s.index + 1, 'cell_size': s.cell_size,
+         'nearest_rad': s.nearest if math.isfinite(s.nearest) else None}
+        for s in suggestions])
 
 
-def format_table(problem: PostureProblem, result: RunResult, top: int) -> str:
-    """The printed table and summary line."""
+def format_table(problem: PostureProblem, result: RunResult, top: int,
+                 suggestions: Sequence[Suggestion] = ()) -> str:
+    """The printed table and summary line; suggested rows are marked with an asterisk."""
     nominal_cost = problem.cost(result.nominal_x)
-    lines = [f'{"rank":>4} {"cost (N·m)²":>12} {"max |τ| N·m":>11} {"min dist mm":>11} '
+    suggested = {s.index for s in suggestions}
+    lines = [f'{"rank":>5} {"cost (N·m)²":>12} {"max |τ| N·m":>11} {"min dist mm":>11} '
              f'{"COM margin mm":>13} {"KKT":>7} {"hits":>4}  valley']
     for rank, minimum in enumerate(result.minima[:top], start=1):
         posture = problem.posture(minimum.x)
+        mark = '*' if rank - 1 in suggested else ' '
         lines.append(
-            f'{rank:>4} {posture.cost:>12.1f} {posture.max_torque:>11.1f} '
+            f'{mark}{rank:>4} {posture.cost:>12.1f} {posture.max_torque:>11.1f} '
             f'{posture.min_distance * 1000:>11.1f} {posture.com_margin * 1000:>13.1f} '
             f'{minimum.kkt_residual:>7.1e} {minimum.hits:>4}  '
             f'{"isolated" if minimum.isolated else "flat"}'
             f'{"  OVER EFFORT LIMIT" if posture.over_effort_limit else ""}')
     if len(result.minima) > top:
         lines.append(f'  ... {len(result.minima) - top} more (use --top or --json)')
+    if suggestions:
+        lines.append(f'  * suggested: {", ".join(str(s.index + 1) for s in suggestions)} '
+                     f'(cheap and far apart in joint space, --suggestions)')
     s = result.stats
     first = f'{s.time_to_first_s:.3f} s' if s.time_to_first_s is not None else 'none'
     best = f'{result.minima[0].cost:.1f}' if result.minima else 'n/a'
@@ -166,6 +184,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         values = vars(args)
         settings = problem_settings(values)
         config = run_config(values)
+        # Refused before the run, not after it.
+        SelectionRule(k=args.suggestions, cost_factor=args.suggestion_cost_factor)
         spec = PostureSpec(config_path=str(Path(args.robot_config).resolve()),
                            urdf_path=str(Path(args.urdf_path).resolve()) if args.urdf_path
                            else None,
@@ -178,9 +198,11 @@ def run(argv: Sequence[str] | None = None) -> int:
             progress.close()
         finally:
             search.close()
-        print(format_table(problem, result, args.top))
+        suggestions = suggest(args, problem, result)
+        print(format_table(problem, result, args.top, suggestions))
         if args.json:
-            Path(args.json).write_text(json.dumps(result_json(args, problem, result), indent=1))
+            Path(args.json).write_text(json.dumps(
+                result_json(args, problem, result, suggestions), indent=1))
         if args.png:
             render_result(problem, result, args.png)
     except MpmError as exc:
