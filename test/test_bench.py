@@ -177,3 +177,21 @@ def test_cost_plot_when_nothing_was_found(tmp_path: Path) -> None:
                 'mean_best_cost': math.nan, 'success_rate': 0.0, 'mean_solves': 1.0}]
     path = plots.cost_success(summary, 'S1', tmp_path / 'empty.png')
     assert path.read_bytes().startswith(PNG_SIGNATURE)
+
+
+def test_contact_report_judges_every_returned_posture(tmp_path: Path) -> None:
+    from mpm_ros.tools import contact
+    out = tmp_path / 'contact.json'
+    contact.main(['--postures', '2', '--repeats', '1', '--budget', '1.5', '--seed', '2',
+                  '--cheapest', '3', '--json', str(out)])
+    import json
+    doc = json.loads(out.read_text())
+    assert set(doc['evaluation']) == {'contact', 'unconstrained-wrench', 'gravity'}
+    assert all(v['evaluate_us'] > 0 and v['linearize_us'] > 0 for v in doc['evaluation'].values())
+    held = doc['runs']['contact']['all']
+    # Postures found with the contact cost never need a pulling foot, a CoP outside a sole or
+    # sliding, and the contact model holds them all.
+    assert held['postures'] == doc['runs']['contact']['certified_minima']
+    assert held['pulls'] == held['cop_outside'] == held['slides'] == held['not_holdable'] == 0
+    old = doc['runs']['unconstrained-wrench']
+    assert old['cheapest_3']['postures'] == min(3, old['certified_minima'])

@@ -311,6 +311,17 @@ def test_check_rejects_lifted_foot_and_penetration():
     assert problem.check(q).min_distance < problem.check(problem.nominal_x).min_distance
 
 
+def test_a_failed_penetration_query_reads_as_the_deepest_overlap(contact):
+    # coal answers -DBL_MAX when EPA fails on a deep overlap; no QP may see that number.
+    collisions = contact.collisions
+    pairs = np.arange(3)
+    reported = np.array([0.02, -np.finfo(float).max, np.nan])
+    plausible = collisions._plausible(pairs, reported)
+    assert plausible[0] == 0.02
+    assert np.all(np.isfinite(plausible)) and np.all(plausible[1:] < 0.0)
+    assert np.all(plausible[1:] >= -10.0)
+
+
 def test_obstacle_in_nominal_is_refused_by_name():
     bar = Obstacle('bar', 'box', (0.2, 0.2, 0.2), position=(0.0, 0.0, 1.2))
     with pytest.raises(InfeasibleNominalError, match="obstacle 'bar'"):

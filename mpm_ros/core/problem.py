@@ -31,6 +31,7 @@ import logging
 import math
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from mpm_ros.core.errors import (
@@ -309,6 +310,8 @@ class PostureProblem:
         self.collisions = Collisions(self.model, geom_model, pairs, s.collision_margin,
                                      s.activation_distance, s.probe_band)
         self._data = self.model.createData()
+        self._chord_jacobian: FloatArray | None = None
+        self._chord_inverses: dict[bytes, FloatArray | None] = {}
         self.joint_lower = robot.lower
         self.joint_upper = robot.upper
         self.lower, self.upper = robot.lower, robot.upper
@@ -451,14 +454,17 @@ class PostureProblem:
         error = self._feet_error(q)
         worst = float(np.abs(error).max())
         if near is not None and math.isfinite(worst):
-            chord = self._feet_step(near.eq_jacobian, q, 0.0)
+            # The trials of one line search share ``near``: so do their factorizations.
+            if self._chord_jacobian is not near.eq_jacobian:
+                self._chord_jacobian, self._chord_inverses = near.eq_jacobian, {}
+            chord = self._feet_step(near.eq_jacobian, q, 0.0, self._chord_inverses)
             for _ in range(PROJECTION_ITERATIONS):
                 if worst <= PROJECTION_TOLERANCE or chord is None:
                     break
                 moved = self.integrate(q, chord(error))
                 moved_error = self._feet_error(moved)
                 moved_worst = float(np.abs(moved_error).max())
-                if not moved_worst <= 0.1 * worst:
+                if not moved_worst <= 0.5 * worst:
                     break
                 q, error, worst = moved, moved_error, moved_worst
         damping = 1e-9
@@ -497,26 +503,33 @@ class PostureProblem:
             np.asarray(pin.log6(target.actInv(pin.updateFramePlacement(model, data, frame)))
                        .vector) for frame, target in zip(self.feet.frames, self.feet.targets)])
 
-    def _feet_step(self, jacobian: FloatArray, q: FloatArray,
-                   damping: float) -> Callable[[FloatArray], FloatArray] | None:
+    def _feet_step(self, jacobian: FloatArray, q: FloatArray, damping: float,
+                   inverses: dict[bytes, FloatArray | None] | None = None,
+                   ) -> Callable[[FloatArray], FloatArray] | None:
         """The map h ↦ −Jᵀ(JJᵀ + δI)⁻¹h (δ = ``damping``), None when JJᵀ + δI is singular.
 
         A joint at a bound is held when the step would push it beyond (the step is then
-        formed again without it).
+        formed again without it). ``inverses`` keeps the damped pseudo-inverses of this
+        Jacobian by the set of free coordinates, for reuse.
         """
         joints = q[BASE_NQ:]
         base = np.zeros(BASE_NV, dtype=bool)
         at_lower = np.concatenate([base, joints <= self.lower])
         at_upper = np.concatenate([base, joints >= self.upper])
+        known = {} if inverses is None else inverses
 
-        def inverse(rows: FloatArray) -> FloatArray | None:
-            try:
-                return np.asarray(rows.T @ np.linalg.inv(
-                    rows @ rows.T + damping * np.eye(rows.shape[0])))
-            except np.linalg.LinAlgError:
-                return None
+        def inverse(free: npt.NDArray[np.bool_]) -> FloatArray | None:
+            key = free.tobytes()
+            if key not in known:
+                rows = jacobian[:, free]
+                try:
+                    known[key] = np.asarray(rows.T @ np.linalg.inv(
+                        rows @ rows.T + damping * np.eye(rows.shape[0])))
+                except np.linalg.LinAlgError:
+                    known[key] = None
+            return known[key]
 
-        full = inverse(jacobian)
+        full = inverse(np.ones(self.tangent_dim, dtype=bool))
         if full is None:
             return None
         full_inverse: FloatArray = full
@@ -527,7 +540,7 @@ class PostureProblem:
             if not pushed.any():
                 return np.asarray(move)
             free = ~pushed
-            reduced = inverse(jacobian[:, free])
+            reduced = inverse(free)
             held = np.zeros(self.tangent_dim)
             if reduced is not None:
                 held[free] = -reduced @ error

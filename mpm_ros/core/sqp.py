@@ -344,14 +344,18 @@ def damped_bfgs(B: FloatArray, s: FloatArray, y: FloatArray,
 
 
 def _well_conditioned(B: FloatArray, floor: float, condition: float = 1e8) -> FloatArray:
-    """B with its smallest eigenvalues raised to λ_max / ``condition`` (and >= 1e-3 floor).
+    """B with its smallest eigenvalues raised to trace(B) / ``condition`` (and >= 1e-3 floor).
 
-    Damped BFGS keeps B ≻ 0 but not well conditioned; the QP solvers need it to be.
+    Damped BFGS keeps B ≻ 0 but not well conditioned; the QP solvers need it to be. A
+    Cholesky factorization of B − λ_low I proves the common case cheaply (no eigenvalue below
+    λ_low); only a failed one pays for the eigendecomposition.
     """
-    values, vectors = np.linalg.eigh(B)
-    lowest = max(float(values[-1]) / condition, 1e-3 * floor)
-    if values[0] >= lowest:
+    lowest = max(float(np.trace(B)) / condition, 1e-3 * floor)
+    try:
+        np.linalg.cholesky(B - lowest * np.eye(B.shape[0]))
         return B
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(B)
     return np.asarray((vectors * np.maximum(values, lowest)) @ vectors.T)
 
 

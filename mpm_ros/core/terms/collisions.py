@@ -215,7 +215,18 @@ class Collisions:
         self._place(kin)
         pin.computeDistances(self.geom_model, self._geom_data)
         self._queried = kin.q
-        return np.array([r.min_distance for r in self._geom_data.distanceResults])
+        return self._plausible(np.arange(self.count),
+                               np.array([r.min_distance for r in self._geom_data.distanceResults]))
+
+    def _plausible(self, pairs: IntArray, distances: FloatArray) -> FloatArray:
+        """Distances with coal's failed penetration queries replaced by the deepest possible.
+
+        When EPA fails on a deep overlap coal reports −DBL_MAX (measured: a line-search trial
+        on WAREC-1), which would pass as data into the QPs; no overlap is deeper than the sum
+        of the two bounding radii, so that is what such a pair reports (still infeasible).
+        """
+        deepest = -self._pair_radii[pairs]
+        return np.where(np.isfinite(distances) & (distances >= deepest), distances, deepest)
 
     def candidates(self, kin: Kinematics, reach: float) -> IntArray:
         """Pairs whose bounding spheres are within ``reach`` (m) of each other."""
@@ -233,8 +244,8 @@ class Collisions:
         reach = self.margin + self.activation_distance
         candidates = self.candidates(kin, reach)
         self._place(kin)
-        distances = np.array([pin.computeDistance(self.geom_model, self._geom_data,
-                                                  int(k)).min_distance for k in candidates])
+        distances = self._plausible(candidates, np.array([pin.computeDistance(
+            self.geom_model, self._geom_data, int(k)).min_distance for k in candidates]))
         self._queried = kin.q
         near = distances < reach
         return PairState(candidates[near], distances[near])
@@ -244,8 +255,8 @@ class Collisions:
         self._place(kin)
         self._queried = None
         chosen = np.asarray(pairs, dtype=np.intp)
-        return PairState(chosen, np.array([pin.computeDistance(
-            self.geom_model, self._geom_data, int(k)).min_distance for k in chosen]))
+        return PairState(chosen, self._plausible(chosen, np.array([pin.computeDistance(
+            self.geom_model, self._geom_data, int(k)).min_distance for k in chosen])))
 
     def witnesses(self, kin: Kinematics, state: PairState) -> Pieces:
         """The witness piece (slot 0) of each of ``state``'s pairs at ``kin``.

@@ -52,7 +52,7 @@ from mpm_ros.core.terms import CostLinearization
 from mpm_ros.core.types import BASE_NV, SPATIAL_DIM, FloatArray
 
 CostMode = Literal['contact', 'unconstrained-wrench', 'gravity']
-COST_MODES = ('contact', 'unconstrained-wrench', 'gravity')
+COST_MODES: tuple[CostMode, ...] = ('contact', 'unconstrained-wrench', 'gravity')
 ROWS_PER_FOOT = 17
 REGULARIZATION = 1e-9  # relative, on the wrench QP's Hessian: keeps it definite at singular legs
 ACTIVE_MULTIPLIER = 1e-9
