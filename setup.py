@@ -17,6 +17,7 @@ install_requires = [
     'osqp==1.1.3',
     'daqp==0.11.0',
     'scipy==1.17.1',
+    'threadpoolctl==3.8.0',
     'numpy==2.4.6',
 ]
 # The core, the node and mpm-suggest without --png need none of them: pictures, the benchmark

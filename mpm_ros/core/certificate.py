@@ -32,6 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
+from mpm_ros.core.blas import one_blas_thread
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.kkt import first_order, null_space
 from mpm_ros.core.sqp import Linearization, Sense, SqpProblem
@@ -119,6 +120,7 @@ class Certificate:
     descent_direction: FloatArray | None = None
 
 
+@one_blas_thread
 def certify(problem: CertifiableProblem, x: FloatArray, sense: Sense = 'minimize',
             settings: CertificateSettings | None = None,
             hint: Linearization | None = None) -> Certificate:

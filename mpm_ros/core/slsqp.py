@@ -30,6 +30,7 @@ from typing import Protocol
 import numpy as np
 from scipy.optimize import minimize
 
+from mpm_ros.core.blas import one_blas_thread
 from mpm_ros.core.errors import ConfigError, choices_message
 from mpm_ros.core.sqp import Linearization, Sense, SqpResult
 from mpm_ros.core.types import FloatArray
@@ -87,6 +88,7 @@ class SlsqpSolver:
     problem: ReferenceProblem
     settings: SlsqpSettings = field(default_factory=SlsqpSettings)
 
+    @one_blas_thread
     def solve(self, x0: FloatArray, sense: Sense = 'minimize', deadline: float | None = None,
               should_stop: Callable[[], bool] | None = None,
               hessian: FloatArray | None = None) -> SqpResult:

@@ -45,6 +45,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from mpm_ros.core.blas import one_blas_thread
 from mpm_ros.core.errors import ConfigError, choices_message
 from mpm_ros.core.kkt import first_order
 from mpm_ros.core.qp import QP_SOLVERS, OsqpSolver, QpProblem, QpSolution, elastic, qp_solver
@@ -407,6 +408,7 @@ class SqpSolver:
             relaxed = OsqpSolver().solve(soft.qp)
         return soft.step(relaxed), True
 
+    @one_blas_thread
     def solve(self, x0: FloatArray, sense: Sense = 'minimize', deadline: float | None = None,
               should_stop: Callable[[], bool] | None = None,
               hessian: FloatArray | None = None) -> SqpResult:
