@@ -226,3 +226,17 @@ def test_bad_settings_are_refused(bad):
 def test_unknown_sense_is_refused_with_the_choices():
     with pytest.raises(ConfigError, match='valid: maximize, minimize'):
         SqpSolver(Sphere([1.0, 1.0, 1.0])).solve(np.zeros(3), 'sideways')  # type: ignore[arg-type]
+
+
+def test_solvers_run_on_one_blas_thread_and_restore_the_users():
+    from threadpoolctl import threadpool_info
+
+    from mpm_ros.core.blas import one_blas_thread
+
+    def blas_threads():
+        return [pool['num_threads'] for pool in threadpool_info() if pool['user_api'] == 'blas']
+
+    before = blas_threads()
+    inside = one_blas_thread(blas_threads)()
+    assert inside and all(n == 1 for n in inside)
+    assert blas_threads() == before
