@@ -105,6 +105,17 @@ def test_bad_input_is_one_clear_line_and_nonzero_exit(robot_copy, capsys, args_o
     assert 'Traceback' not in err
 
 
+def test_help_lists_every_option(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        run(['--help'])
+    assert exit_info.value.code == 0
+    printed = capsys.readouterr().out
+    for flag in ('--strategy', '--local-solver', '--nominal-weight', '--suggestions',
+                 '--suggestion-cost-factor', '--obstacle'):
+        assert flag in printed
+    assert '5 % of the nominal cost' in ' '.join(printed.split())
+
+
 def test_nan_budget_is_refused_by_the_parser(capsys):
     with pytest.raises(SystemExit) as exit_info:
         run(['--budget', 'nan'])

@@ -87,7 +87,7 @@ class Option:
             self.description
         if self.command_line_default is None and self.unset_means:
             text += f'; default: {self.unset_means}'
-        return text
+        return text.replace('%', '%%')  # argparse formats help strings with %
 
     def parameter_description(self) -> str:
         """The node's description: a sentence with the unit and what ``unset`` does."""
