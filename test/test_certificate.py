@@ -8,7 +8,7 @@ import pytest
 from mpm_ros.core.certificate import CertificateSettings, certify
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.generic import FunctionSpec
-from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.sqp import SqpSolver
 
@@ -82,6 +82,16 @@ def test_infeasible_points_are_not_certified():
     certificate = certify(problem, lifted)
     assert not certificate.certified and not certificate.feasible
     assert certificate.kkt_residual == math.inf
+
+
+def test_a_point_inside_a_margin_is_not_certified():
+    # The nominal keeps 41.6 mm between its closest links: no penetration, but inside a 45 mm
+    # margin, so not a point of the problem (the check alone would pass it).
+    problem = PostureSpec(CONFIG, settings=ProblemSettings(collision_margin=0.045)).build()
+    report = problem.check(problem.nominal_x)
+    assert report.feasible and 0.0 < report.min_distance < 0.045
+    assert not problem.is_feasible(problem.nominal_x)
+    assert certify(problem, problem.nominal_x).reason == 'infeasible'
 
 
 def test_bad_certificate_settings_are_refused():

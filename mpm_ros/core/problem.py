@@ -71,6 +71,7 @@ PROJECTION_TOLERANCE = 1e-10  # ‖h‖∞ of a projection onto the feet (m, rad
 PROJECTION_ITERATIONS = 30
 PROJECTION_STEP = 0.5  # rad: the longest step of the projection's damped Gauss–Newton
 INFEASIBILITY_SHARE = 0.01  # a violation of 1 % of the weight costs one cost scale
+MARGIN_TOLERANCE = 1e-5  # m: a certified point holds its margins to this (GJK: ~1e-7 m)
 PIECE_CHECK_STEP = 1e-4  # rad: the step that checks a piece found elsewhere still holds
 logger = logging.getLogger('mpm_ros')
 
@@ -742,8 +743,17 @@ class PostureProblem:
                            closest_pair=closest, holdable=holdable, reason='; '.join(reasons))
 
     def is_feasible(self, x: FloatArray) -> bool:
-        """The nonlinear check (:meth:`check`) passes."""
-        return self.check(x).feasible
+        """The nonlinear check (:meth:`check`) passes and the margins hold.
+
+        The margins (every distance >= ``collision_margin``, the COM ``com_margin`` inside the
+        support polygon) are the problem's constraints, held to ``MARGIN_TOLERANCE``; the check
+        alone only asks for no penetration and the COM inside.
+        """
+        report = self.check(x)
+        s = self.settings
+        return report.feasible and \
+            report.min_distance >= s.collision_margin - MARGIN_TOLERANCE and \
+            report.com_margin >= s.com_margin - MARGIN_TOLERANCE
 
     def posture(self, q: FloatArray) -> Posture:
         """Describe q for users (loads, torques against the effort limits, deviation)."""
