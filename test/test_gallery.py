@@ -18,6 +18,7 @@ from mpm_ros.viz import (
     configuration,
     cost_label,
     default_columns,
+    load_note,
     meshing,
     render_postures,
     render_result,
@@ -144,6 +145,14 @@ def test_grid_layout_and_bad_input(run_result, tmp_path):
     with pytest.raises(OSError):
         render_postures(problem, [('x', q)], tmp_path / 'missing' / 'dir' / 'g.png')
     assert DPI > 0
+
+
+def test_minimum_panels_say_what_holding_them_takes(run_result):
+    problem, result = run_result
+    note = load_note(problem.posture(result.minima[0].x))
+    assert note.startswith('max |τ| ') and ' of its effort limit' in note and ', feet ' in note
+    shares = [int(p.rstrip('%')) for p in note.split(', feet ')[1].split('/')]
+    assert len(shares) == 2 and abs(sum(shares) - 100) <= 1
 
 
 def test_labels():

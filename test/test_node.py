@@ -119,6 +119,12 @@ def test_suggest_publishes_postures_poses_nominal_and_local_maximum(ros):
     n = doc['postures']
     assert n >= 1 and doc['distinct'] == n and doc['stop_reason'] == 'budget'
     assert doc['costs'] == sorted(doc['costs']) and doc['best_cost'] == doc['costs'][0]
+    # What holding each posture takes: both feet push, the centre of pressure in each sole.
+    assert len(doc['loads']) == n
+    for loads in doc['loads']:
+        assert loads['max_torque_nm'] > 0.0 and loads['max_torque_joint']
+        assert [f['normal_force_n'] > 0.0 and f['cop_margin_m'] >= -1e-6
+                and f['friction_use'] <= 1.0 + 1e-6 for f in loads['feet']] == [True, True]
     for key in ('elapsed_s', 'time_to_first_s', 'local_solves', 'seed', 'nominal_cost'):
         assert doc[key] is not None, key
     assert doc['obstacles'] == [] and doc['nominal_overrides'] == len(NOMINAL)
@@ -144,7 +150,8 @@ def test_suggest_publishes_postures_poses_nominal_and_local_maximum(ros):
     for pose in poses_msg.poses:
         q = pose.orientation
         assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-6)
-        assert 0.5 < pose.position.z < 1.5
+        # Above the ground: deep crouches exist (the torso 0.2 m up).
+        assert 0.0 < pose.position.z < 1.5
 
     nominal_msg = nominal.wait(1)
     assert nominal_msg.name == list(robot.joint_names)

@@ -322,6 +322,21 @@ def test_a_failed_penetration_query_reads_as_the_deepest_overlap(contact):
     assert np.all(plausible[1:] >= -10.0)
 
 
+def test_the_ground_keeps_every_link_but_the_feet_above_it():
+    problem = PostureSpec(CONFIG).build()
+    ground = [label for label in problem.collisions.labels if label.endswith('/ the ground')]
+    assert ground and not any(label.startswith(('rl_ankle_roll', 'rr_ankle_roll'))
+                              for label in ground)
+    sunk = problem.nominal_x
+    sunk[2] -= 1.2  # the base 12 cm below the floor: every link under it
+    report = problem.check(sunk)
+    assert not report.feasible and report.closest_pair.endswith('the ground')
+    assert 'the ground penetrate by' in report.reason
+    free = PostureSpec(CONFIG, settings=ProblemSettings(ground=False)).build()
+    assert free.collisions.count == problem.collisions.count - len(ground)
+    assert not any('the ground' in label for label in free.collisions.labels)
+
+
 def test_obstacle_in_nominal_is_refused_by_name():
     bar = Obstacle('bar', 'box', (0.2, 0.2, 0.2), position=(0.0, 0.0, 1.2))
     with pytest.raises(InfeasibleNominalError, match="obstacle 'bar'"):

@@ -7,7 +7,7 @@ tangent space (nv = 6 + n_joints), so the base quaternion never needs a norm con
     subject to  lower <= q_joints <= upper  (∩ q_nom ± max deviation, when set)
                 log6(T_f⁻¹ · oMf(q)) = 0        for both feet f (6D pose equalities)
                 A c_xy(q) <= b − com_margin     (COM ground projection in the support polygon)
-                d_k(q) >= collision_margin      (signed distance, self pairs and obstacles)
+                d_k(q) >= collision_margin      (signed distance: self pairs, obstacles, ground)
 
 Each line is a term of :mod:`mpm_ros.core.terms` (static torque with its cost modes — by
 default the feet push with wrenches a robot can hold —, closeness to the nominal, feet, support
@@ -87,6 +87,8 @@ class ProblemSettings:
         collision_margin: signed distance the optimizer keeps on every checked pair, metres.
         com_margin: distance the COM projection keeps inside the support polygon, metres.
         self_collision: check robot-robot pairs (obstacle pairs are always checked).
+        ground: keep every link but the feet ``collision_margin`` above the ground (the
+            half-space z <= 0 of the world, the soles' plane).
         nominal_weight: w of the closeness term, (N·m)² per rad² (0: the paper's problem).
         max_deviation_deg: each joint stays within this of its nominal angle (None: only the
             joint limits), degrees.
@@ -106,6 +108,7 @@ class ProblemSettings:
     collision_margin: float = 0.01
     com_margin: float = 0.02
     self_collision: bool = True
+    ground: bool = True
     nominal_weight: float = 0.0
     max_deviation_deg: float | None = None
     friction: float | None = None
@@ -306,7 +309,8 @@ class PostureProblem:
         self.cost_resolution = 1e-6 * self.cost_scale
         self.joint_names = robot.joint_names
         feet = robot.foot_frame_ids
-        geom_model, pairs = collision_geometry(robot, self.obstacles, s.self_collision)
+        geom_model, pairs = collision_geometry(robot, self.obstacles, s.self_collision,
+                                               s.ground)
         self.kinematics = KinematicsModel(self.model, geom_model, feet)
         self.collisions = Collisions(self.model, geom_model, pairs, s.collision_margin,
                                      s.activation_distance, s.probe_band)

@@ -696,6 +696,27 @@ def _rounded(value: float | None, digits: int = 4) -> float | None:
     return round(float(value), digits)
 
 
+def posture_loads(posture: Posture) -> dict[str, Any]:
+    """What holding a posture takes, for the summary (same order as ``costs``).
+
+    ``max_torque_nm`` and its joint, ``effort_ratio`` (largest |τ| / the URDF's effort limit)
+    and ``over_effort_limit``; ``max_deviation_rad`` from the nominal and its joint; per foot
+    ``normal_force_n``, ``cop_margin_m`` (inside the sole; null when it would pull) and
+    ``friction_use`` (|f_t| / μ f_z).
+    """
+    return {
+        'max_torque_nm': _rounded(posture.max_torque, 2),
+        'max_torque_joint': posture.max_torque_joint,
+        'effort_ratio': _rounded(posture.effort_ratio, 4),
+        'over_effort_limit': posture.over_effort_limit,
+        'max_deviation_rad': _rounded(posture.max_deviation, 4),
+        'max_deviation_joint': posture.max_deviation_joint,
+        'feet': [{'normal_force_n': _rounded(f.normal_force, 2),
+                  'cop_margin_m': _rounded(f.cop_margin, 5),
+                  'friction_use': _rounded(f.friction_use, 4)} for f in posture.feet],
+    }
+
+
 def run_summary(result: RunResult, postures: Sequence[Posture], nominal: Posture,
                 obstacle_names: Sequence[str], nominal_overrides: int,
                 input_warnings: Sequence[str], budget_s: float) -> dict[str, Any]:
@@ -705,6 +726,7 @@ def run_summary(result: RunResult, postures: Sequence[Posture], nominal: Posture
         'postures': len(postures),
         'best_cost': _rounded(postures[0].cost, 3) if postures else None,
         'costs': [_rounded(p.cost, 3) for p in postures],
+        'loads': [posture_loads(p) for p in postures],
         'nominal_cost': _rounded(nominal.cost, 3),
         'strategy': result.strategy,
         'seed': result.seed,
@@ -751,7 +773,7 @@ __all__ = [
     'MAX_OBSTACLES', 'MAX_ROBOT_DESCRIPTION_BYTES', 'apply_marker_array',
     'check_robot_description', 'cost_color', 'deserialize_bounded', 'explore_from_joint_state',
     'geometry_marker', 'largest_changes', 'nominal_from_joint_state', 'obstacle_from_marker',
-    'obstacle_name', 'obstacle_to_json', 'posture_marker_ns', 'posture_markers',
+    'obstacle_name', 'obstacle_to_json', 'posture_loads', 'posture_marker_ns', 'posture_markers',
     'posture_to_joint_state', 'postures_to_pose_array', 'postures_to_trajectory',
     'request_spec', 'run_summary', 'suggestion_summaries', 'suggestions_to_trajectory',
     'to_json',

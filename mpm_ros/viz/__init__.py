@@ -5,7 +5,8 @@
 :mod:`~mpm_ros.viz.gallery` the pictures of a run.
 """
 
-from mpm_ros.viz.gallery import configuration, cost_label, render_result
+from mpm_ros.viz.gallery import configuration, cost_label, load_note, render_result
 from mpm_ros.viz.grid import default_columns, render_postures
 
-__all__ = ['configuration', 'cost_label', 'default_columns', 'render_postures', 'render_result']
+__all__ = ['configuration', 'cost_label', 'default_columns', 'load_note', 'render_postures',
+           'render_result']

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from mpm_ros.core.problem import PostureProblem
+from mpm_ros.core.problem import Posture, PostureProblem
 from mpm_ros.core.search import RunResult
 from mpm_ros.core.types import BASE_NQ, BASE_ORIENTATION, BASE_POSITION, FloatArray
 from mpm_ros.viz.grid import render_postures
@@ -44,6 +44,20 @@ def cost_label(title: str, cost: float, nominal_cost: float | None = None,
     return '\n'.join([label, ', '.join(parts)]) if parts else label
 
 
+def load_note(posture: Posture) -> str:
+    """What holding a posture takes: largest torque, share of the effort limits, feet shares."""
+    torque = f'max |τ| {posture.max_torque:.0f} N·m'
+    if posture.effort_ratio is not None:
+        torque += f', every joint within {posture.effort_ratio:.0%} of its effort limit'
+    if posture.over_effort_limit:
+        torque += ' OVER THE LIMIT'
+    forces = [f.normal_force for f in posture.feet]
+    total = sum(forces)
+    if len(forces) < 2 or not total > 0.0:
+        return torque
+    return torque + ', feet ' + '/'.join(f'{force / total:.0%}' for force in forces)
+
+
 def render_result(problem: PostureProblem, result: RunResult, path: str | Path,
                   max_postures: int = 12) -> Path:
     """Draw a run: the nominal, the local maximum (if any), then the cheapest minima.
@@ -68,7 +82,8 @@ def render_result(problem: PostureProblem, result: RunResult, path: str | Path,
                                   note='reference'), maximum))
     references = len(panels)
     for rank, minimum in enumerate(result.minima[:max(0, max_postures)], start=1):
-        panels.append((cost_label(f'#{rank}', minimum.cost, nominal_cost), minimum.x))
+        label = cost_label(f'#{rank}', minimum.cost, nominal_cost)
+        panels.append((label + '\n' + load_note(problem.posture(minimum.x)), minimum.x))
     return render_postures(problem, panels, path, reference_panels=references)
 
 

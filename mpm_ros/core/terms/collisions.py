@@ -44,6 +44,8 @@ from mpm_ros.core.robot import RobotModel
 from mpm_ros.core.types import FloatArray
 
 OBSTACLE_PREFIX = 'obstacle:'
+GROUND_NAME = 'ground:z<=0'  # no obstacle's name can clash: theirs carry OBSTACLE_PREFIX
+GROUND_DEEPEST_M = 1e3  # a failed ground query (never seen: coal's is analytic) reads this deep
 PROBE_ANGLE = 1e-3  # rad: large against GJK's 1e-7 m tolerance over a 0.1 m body
 PROBE_SLOTS = 4
 SLOTS_PER_PAIR = 8  # row key = SLOTS_PER_PAIR · pair + slot
@@ -52,12 +54,24 @@ SAME_POINT_M = 1e-4  # probed pieces closer than this to a known one add nothing
 IntArray = npt.NDArray[np.intp]
 
 
-def collision_geometry(robot: RobotModel, obstacles: Sequence[Obstacle],
-                       self_collision: bool) -> tuple[pin.GeometryModel, list[tuple[int, int]]]:
-    """The robot's collision model with the obstacles added, and the pairs to check."""
+def collision_geometry(robot: RobotModel, obstacles: Sequence[Obstacle], self_collision: bool,
+                       ground: bool = True) -> tuple[pin.GeometryModel, list[tuple[int, int]]]:
+    """The robot's collision model with the obstacles added, and the pairs to check.
+
+    With ``ground``, the ground is the half-space z <= 0 (world frame: the soles' plane), paired
+    with every robot geometry except those of the feet (the bodies carrying the sole frames,
+    which stand on it and never move relative to it).
+    """
     geom_model = robot.collision_model.copy()
     robot_geoms = len(geom_model.geometryObjects)
     pairs = list(robot.self_collision_pairs) if self_collision else []
+    if ground:
+        plane = pin.GeometryObject(GROUND_NAME, 0, 0, pin.SE3.Identity(),
+                                   coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0))
+        gid = geom_model.addGeometryObject(plane)
+        feet = {robot.model.frames[f].parentJoint for f in robot.foot_frame_ids}
+        pairs.extend((g, gid) for g in range(robot_geoms)
+                     if geom_model.geometryObjects[g].parentJoint not in feet)
     for obstacle in obstacles:
         obj = pin.GeometryObject(f'{OBSTACLE_PREFIX}{obstacle.name}', 0, 0,
                                  obstacle.placement(), obstacle.geometry())
@@ -174,9 +188,16 @@ class Collisions:
         self.labels = [self._label(a) + ' / ' + self._label(b) for a, b in pairs]
         centers, radii = [], []
         for geom in objects:
+            if geom.name == GROUND_NAME:
+                # Unbounded: ground pairs are culled by height instead (candidates()).
+                centers.append(np.zeros(3))
+                radii.append(0.0)
+                continue
             geom.geometry.computeLocalAABB()
             centers.append(np.asarray(geom.geometry.aabb_center, dtype=float).copy())
             radii.append(float(geom.geometry.aabb_radius))
+        ground_ids = [g for g, geom in enumerate(objects) if geom.name == GROUND_NAME]
+        self._ground_pairs = np.isin(self._second, ground_ids)
         self._geom_centers = np.array(centers).reshape(-1, 3)
         # Primitives are centred on their frame: their bounding spheres need no offset.
         self._centred = bool(np.all(self._geom_centers == 0.0))
@@ -184,6 +205,7 @@ class Collisions:
         radius = np.array(radii)
         self._pair_radii = radius[self._first] + radius[self._second] if pairs else \
             np.zeros(0)
+        self._deepest = np.where(self._ground_pairs, -GROUND_DEEPEST_M, -self._pair_radii)
         # Row j: the velocity columns that move joint j (its support chain); universe: none.
         masks = np.zeros((model.njoints, model.nv))
         for joint in range(1, model.njoints):
@@ -197,6 +219,8 @@ class Collisions:
 
     def _label(self, gid: int) -> str:
         geom = self.geom_model.geometryObjects[gid]
+        if geom.name == GROUND_NAME:
+            return 'the ground'
         if geom.name.startswith(OBSTACLE_PREFIX):
             return f"obstacle '{geom.name.removeprefix(OBSTACLE_PREFIX)}'"
         return str(self.model.frames[geom.parentFrame].name)
@@ -223,9 +247,10 @@ class Collisions:
 
         When EPA fails on a deep overlap coal reports −DBL_MAX (measured: a line-search trial
         on WAREC-1), which would pass as data into the QPs; no overlap is deeper than the sum
-        of the two bounding radii, so that is what such a pair reports (still infeasible).
+        of the two bounding radii, so that is what such a pair reports (still infeasible; for
+        the unbounded ground, ``GROUND_DEEPEST_M``).
         """
-        deepest = -self._pair_radii[pairs]
+        deepest = self._deepest[pairs]
         return np.where(np.isfinite(distances) & (distances >= deepest), distances, deepest)
 
     def candidates(self, kin: Kinematics, reach: float) -> IntArray:
@@ -236,8 +261,11 @@ class Collisions:
         else:
             centers = np.array([oMg[g].act(c) for g, c in enumerate(self._geom_centers)])
         gap = centers[self._first] - centers[self._second]
-        return np.flatnonzero(np.sqrt(np.einsum('ij,ij->i', gap, gap)) - self._pair_radii
-                              < reach)
+        clearance = np.sqrt(np.einsum('ij,ij->i', gap, gap)) - self._pair_radii
+        # A ground pair's clearance is its geometry's bounding sphere's height above z = 0.
+        clearance[self._ground_pairs] = gap[self._ground_pairs, 2] - \
+            self._pair_radii[self._ground_pairs]
+        return np.flatnonzero(clearance < reach)
 
     def evaluate(self, kin: Kinematics) -> PairState:
         """The pairs within margin + activation distance and their distances."""
@@ -396,5 +424,5 @@ def _tangent_frame(normal: FloatArray) -> FloatArray:
     return np.stack([t1, t2, normal], axis=1)
 
 
-__all__ = ['Collisions', 'OBSTACLE_PREFIX', 'PairState', 'Pieces', 'SLOTS_PER_PAIR',
+__all__ = ['Collisions', 'GROUND_NAME', 'OBSTACLE_PREFIX', 'PairState', 'Pieces', 'SLOTS_PER_PAIR',
            'collision_geometry']
