@@ -20,6 +20,8 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -200,6 +202,26 @@ class Client:
 
     def publish_markers(self, *markers: Marker) -> None:
         self.marker_pub.publish(MarkerArray(markers=list(markers)))
+
+
+class Spinning:
+    """A node under test and a client in one context, spun by a multi-threaded executor."""
+
+    def __init__(self, context: Context, node: Node, client: Client, threads: int = 6) -> None:
+        self.context, self.node, self.client = context, node, client
+        self.executor = MultiThreadedExecutor(num_threads=threads, context=context)
+        self.executor.add_node(node)
+        self.executor.add_node(client.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.node.close()  # type: ignore[attr-defined]
+        self.executor.shutdown(timeout_sec=5.0)
+        self.node.destroy_node()
+        self.client.destroy()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)
 
 
 class RosProcess:

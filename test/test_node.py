@@ -8,16 +8,23 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 import time
 
 from geometry_msgs.msg import PoseArray
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from node_harness import NOMINAL, Client, Collector, marker, served, wait_future, wait_until
+from node_harness import (
+    NOMINAL,
+    Client,
+    Collector,
+    Spinning,
+    marker,
+    served,
+    wait_future,
+    wait_until,
+)
 import pytest
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -35,30 +42,17 @@ OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
 
 
-class Harness:
+class Harness(Spinning):
     """The node under test, a client, and the executor spinning both."""
 
     def __init__(self) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = PostureSuggester(
-            context=self.context,
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        node = PostureSuggester(
+            context=context,
             parameter_overrides=[Parameter(k, value=v) for k, v in OVERRIDES.items()])
-        self.client = Client(self.context)
-        self.executor = MultiThreadedExecutor(num_threads=6, context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.client.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        super().__init__(context, node, Client(context))
         self.client.wait_ready()
-
-    def close(self) -> None:
-        self.node.close()
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        self.client.destroy()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5.0)
 
     def wait_processed(self, topic: str, count: int = 1, before: int | None = None) -> None:
         start = before if before is not None else self._before[topic]

@@ -7,11 +7,10 @@ import os
 from pathlib import Path
 import signal
 import subprocess
-import sys
 import threading
 import time
 
-from node_harness import Client, Collector, marker, served, wait_until
+from node_harness import Client, Collector, RosProcess, marker, served, wait_until
 import pytest
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
@@ -38,16 +37,9 @@ class NodeProcess:
 
     def __init__(self, namespace: str = '', **parameters: object) -> None:
         # Nodes of one test session share a domain: a namespace keeps a test's node its own.
-        args = [sys.executable, '-m', 'mpm_ros.ros.node', '--ros-args']
-        if namespace:
-            args += ['-r', f'__ns:=/{namespace}']
-        for name, value in parameters.items():
-            args += ['-p', f'{name}:={value}']
-        self.process = subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True)
-        self.output: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        self.node = RosProcess('mpm_ros.ros.node', namespace, **parameters)
+        self.process = self.node.process
+        self.output = self.node.output
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         prefix = f'/{namespace}/' if namespace else '/'
@@ -61,22 +53,11 @@ class NodeProcess:
             self.client.wait_ready(timeout=STARTUP_TIMEOUT_S)
         except AssertionError as exc:
             self.close()
-            raise AssertionError('node did not start:\n' + ''.join(self.output)) from exc
-
-    def _read(self) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            self.output.append(line)
+            raise AssertionError('node did not start:\n' + self.node.log()) from exc
 
     def close(self) -> None:
         spawned = children_of(self.process.pid) if self.process.poll() is None else []
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        self.node.stop()
         # Only after a failure can these outlive the node; never leave them running.
         for pid in spawned:
             if alive(pid):

@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Pose, PoseArray
-from node_harness import Client, Collector, RosProcess, wait_until
+from node_harness import Client, Collector, RosProcess, Spinning, wait_until
 import pytest
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
@@ -141,25 +139,20 @@ def test_progress_answer_and_centre_helpers():
 # -- the node, with a suggester that comes and goes -------------------------------------------
 
 
-class OperatorHarness:
+class OperatorHarness(Spinning):
     """The posture_operator node in this process, and a client of the suggester."""
 
     def __init__(self, namespace: str) -> None:
         self.namespace = namespace
         self.suggester = f'/{namespace}/posture_suggester'
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = PostureOperator(context=self.context, parameter_overrides=[
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        node = PostureOperator(context=context, parameter_overrides=[
             Parameter('port', value=0), Parameter('suggester', value=self.suggester)])
-        self.client = Client(self.context, target=self.suggester,
-                             topic_prefix=f'/{namespace}/', name='operator_test_client')
-        self.selected = Collector(self.client.node, JointState,
-                                  '/posture_operator/selected_posture')
-        self.executor = MultiThreadedExecutor(num_threads=6, context=self.context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.client.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        client = Client(context, target=self.suggester, topic_prefix=f'/{namespace}/',
+                        name='operator_test_client')
+        self.selected = Collector(client.node, JointState, '/posture_operator/selected_posture')
+        super().__init__(context, node, client)
 
     def texts(self) -> dict[str, str]:
         return self.node.page.texts()
@@ -178,13 +171,6 @@ class OperatorHarness:
             raise AssertionError(process.log()) from exc
         return process
 
-    def close(self) -> None:
-        self.node.close()
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        self.client.destroy()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5.0)
 
 
 @pytest.fixture

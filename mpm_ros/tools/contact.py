@@ -18,7 +18,8 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
 import json
 import math
 from pathlib import Path
@@ -31,6 +32,8 @@ from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec, ProblemSe
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, Search
 from mpm_ros.core.terms.static_torque import COST_MODES, CostMode
+
+ROW_TOLERANCE = 1e-6  # N, m, and friction use: what counts as outside a contact row
 
 
 def spec(mode: CostMode) -> PostureSpec:
@@ -49,40 +52,47 @@ def sample_postures(problem: PostureProblem, count: int, seed: int) -> list[np.n
     return postures
 
 
-def time_per_call(call: object, points: Sequence[object], repeats: int) -> float:
-    """Median seconds of one ``call(point)`` over the points, ``repeats`` rounds each."""
-    timings = []
-    for point in points:
-        began = time.perf_counter()
-        for _ in range(repeats):
-            call(point)  # type: ignore[operator]
-        timings.append((time.perf_counter() - began) / repeats)
-    return statistics.median(timings)
+def seconds_per_call(call: Callable[[], object], repeats: int) -> float:
+    """Mean seconds of ``call()`` over ``repeats`` calls."""
+    began = time.perf_counter()
+    for _ in range(repeats):
+        call()
+    return (time.perf_counter() - began) / repeats
 
 
 def evaluation_costs(search: Search, count: int, repeats: int,
                      seed: int) -> dict[str, dict[str, float]]:
-    """Median µs of ``evaluate`` and ``linearize`` per cost mode, at the same postures."""
+    """Median µs of ``evaluate`` and ``linearize`` per cost mode, at the same postures.
+
+    The modes take turns at each posture, so that a change of the machine's load weighs on
+    all of them alike.
+    """
     problems = {mode: search.problem(spec(mode))[0] for mode in COST_MODES}
     points = sample_postures(problems['contact'], count, seed)
-    out: dict[str, dict[str, float]] = {}
-    for mode, problem in problems.items():
-        evaluations = [problem.evaluate(x) for x in points]
-        out[mode] = {
-            'evaluate_us': 1e6 * time_per_call(problem.evaluate, points, repeats),
-            'linearize_us': 1e6 * time_per_call(
-                lambda ev, p=problem: p.linearize(ev, True, False), evaluations, repeats),
-        }
-    return out
+    timings: dict[str, dict[str, list[float]]] = {
+        mode: {'evaluate_us': [], 'linearize_us': []} for mode in COST_MODES}
+    for x in points:
+        for mode, problem in problems.items():
+            evaluation = problem.evaluate(x)
+            timings[mode]['evaluate_us'].append(
+                1e6 * seconds_per_call(partial(problem.evaluate, x), repeats))
+            timings[mode]['linearize_us'].append(
+                1e6 * seconds_per_call(partial(problem.linearize, evaluation, True, False),
+                                       repeats))
+    return {mode: {key: statistics.median(values) for key, values in figures.items()}
+            for mode, figures in timings.items()}
 
 
 def needs(posture: Posture) -> dict[str, bool]:
-    """Which unholdable loads the posture's own wrench distribution asks for."""
+    """Which unholdable loads the posture's own wrench distribution asks for.
+
+    Beyond ``ROW_TOLERANCE`` (the wrench QP's rows hold to rounding, ~1e-9, not exactly).
+    """
     return {
-        'pulls': any(f.normal_force < 0.0 for f in posture.feet),
-        'cop_outside': any(f.cop_margin is not None and f.cop_margin < 0.0
+        'pulls': any(f.normal_force < -ROW_TOLERANCE for f in posture.feet),
+        'cop_outside': any(f.cop_margin is not None and f.cop_margin < -ROW_TOLERANCE
                            for f in posture.feet),
-        'slides': any(f.friction_use is not None and f.friction_use > 1.0
+        'slides': any(f.friction_use is not None and f.friction_use > 1.0 + ROW_TOLERANCE
                       for f in posture.feet),
     }
 
@@ -101,14 +111,19 @@ def returned_postures(search: Search, strategy: str, budget_s: float, seed: int,
         for minimum in result.minima:
             posture = problem.posture(minimum.x)
             verdict: dict[str, object] = dict(needs(posture), cost=posture.cost)
+            margins = [f.cop_margin for f in posture.feet if f.cop_margin is not None]
+            verdict['cop_margin'] = min(margins) if margins else None
             verdict['holdable'] = contact_problem.check(minimum.x).holdable
             verdicts.append(verdict)
 
         def count(rows: Sequence[dict[str, object]], key: str, value: bool = True) -> int:
             return sum(1 for r in rows if r[key] is value)
 
+        margins = [float(v['cop_margin']) for v in verdicts  # type: ignore[arg-type]
+                   if v['cop_margin'] is not None]
         row: dict[str, object] = {'certified_minima': len(verdicts),
-                                  'best_cost': verdicts[0]['cost'] if verdicts else None}
+                                  'best_cost': verdicts[0]['cost'] if verdicts else None,
+                                  'worst_cop_margin_m': min(margins) if margins else None}
         for label, rows in (('all', verdicts), (f'cheapest_{cheapest}', verdicts[:cheapest])):
             row[label] = {'postures': len(rows), 'pulls': count(rows, 'pulls'),
                           'cop_outside': count(rows, 'cop_outside'),
