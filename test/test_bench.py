@@ -195,3 +195,18 @@ def test_contact_report_judges_every_returned_posture(tmp_path: Path) -> None:
     assert held['pulls'] == held['cop_outside'] == held['slides'] == held['not_holdable'] == 0
     old = doc['runs']['unconstrained-wrench']
     assert old['cheapest_3']['postures'] == min(3, old['certified_minima'])
+
+
+def test_speed_compares_the_solvers_on_the_same_starts(tmp_path: Path, capsys) -> None:
+    from mpm_ros.tools import speed
+    out = tmp_path / 'speed.json'
+    speed.main(['--strategies', 'nominal', '--solvers', 'sqp,slsqp', '--budget', '1.5',
+                '--seeds', '1', '--json', str(out)])
+    import json
+    runs = json.loads(out.read_text())['runs']
+    assert [r['solver'] for r in runs] == ['sqp', 'slsqp'] and {r['seed'] for r in runs} == {0}
+    table = capsys.readouterr().out
+    assert '| nominal | sqp |' in table and '| nominal | slsqp |' in table and '1.0× |' in table
+    with pytest.raises(SystemExit):
+        speed.main(['--solvers', 'sqp,cplex'])
+    assert "unknown solver 'cplex'; valid: sqp, slsqp, sqp-osqp" in capsys.readouterr().err

@@ -24,11 +24,20 @@ from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, RunResult, Search
+from mpm_ros.core.sqp import SqpSettings
 from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
 
 # S2 (paper section IV): a bar in front of the robot at chest height.
 BAR = Obstacle('bar', 'box', (0.1, 1.0, 0.1), position=(0.45, 0.0, 1.1))
 SCENARIOS = ('S1', 'S2')
+# The local solvers compared: the two of --local-solver, and the SQP's alternatives (its QPs by
+# OSQP instead of DAQP; the Gauss–Newton model of the cost instead of BFGS on the Lagrangian).
+SOLVERS: dict[str, tuple[str, SqpSettings]] = {
+    'sqp': ('sqp', SqpSettings()),
+    'slsqp': ('slsqp', SqpSettings()),
+    'sqp-osqp': ('sqp', SqpSettings(qp_solver='osqp')),
+    'sqp-gauss-newton': ('sqp', SqpSettings(hessian='gauss-newton')),
+}
 
 
 def scenario_spec(name: str) -> PostureSpec:
@@ -71,12 +80,12 @@ def summary(rows: Sequence[dict[str, float | str | int | None]],
         for solver in solvers:
             mine = [r for r in rows if r['strategy'] == strategy and r['solver'] == solver]
             reference = rates.get('slsqp', math.nan)
-            ratio = rates[solver] / reference if reference > 0 else math.inf
+            ratio = f'{rates[solver] / reference:.1f}×' if reference > 0 else '—'
             lines.append(
                 f'| {strategy} | {solver} | {rates[solver]:.2f} | '
                 f'{_median(mine, "distinct"):.0f} | {_median(mine, "best"):.1f} | '
                 f'{_median(mine, "median"):.1f} | {_median(mine, "first_s"):.2f} | '
-                f'{ratio:.1f}× |')
+                f'{ratio} |')
     return '\n'.join(lines)
 
 
@@ -87,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument('--strategies', default=','.join(STRATEGIES),
                         help='comma-separated, from: ' + ', '.join(STRATEGIES))
     parser.add_argument('--solvers', default=','.join(LOCAL_SOLVERS),
-                        help='comma-separated, from: ' + ', '.join(LOCAL_SOLVERS))
+                        help='comma-separated, from: ' + ', '.join(SOLVERS) + " (the SQP's "
+                        "variants find Max-σ-Min's maximum with their own settings)")
     parser.add_argument('--budget', type=float, default=10.0, help='seconds per run')
     parser.add_argument('--seeds', type=int, default=3)
     parser.add_argument('--scenario', choices=SCENARIOS, default='S1')
@@ -96,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     strategies = [s for s in args.strategies.split(',') if s]
     solvers = [s for s in args.solvers.split(',') if s]
     for name, chosen, valid in (('strategy', strategies, STRATEGIES),
-                                ('solver', solvers, LOCAL_SOLVERS)):
+                                ('solver', solvers, tuple(SOLVERS))):
         unknown = [c for c in chosen if c not in valid]
         if unknown:
             parser.error(f'unknown {name} {unknown[0]!r}; valid: {", ".join(valid)}')
@@ -110,12 +120,13 @@ def main(argv: Sequence[str] | None = None) -> None:
                 for solver in solvers:
                     # The project's solver finds Max-σ-Min's local maximum in both runs:
                     # the same starts for both local solvers.
+                    local_solver, settings = SOLVERS[solver]
                     result = search.run(spec, RunConfig(
                         strategy=strategy, budget_s=args.budget, seed=seed, workers=1,
-                        local_solver=solver, centre_solver='sqp'))
+                        local_solver=local_solver, centre_solver='sqp', sqp=settings))
                     row = run_row(result, solver)
                     rows.append(row)
-                    print(f'{strategy:8s} {solver:6s} seed {seed}: {row["certified"]} certified '
+                    print(f'{strategy:8s} {solver:16s} seed {seed}: {row["certified"]} certified '
                           f'({row["certified_per_s"]:.2f}/s) of {row["local_solves"]} solves, '
                           f'{row["distinct"]} distinct, best {row["best"]}', flush=True)
     finally:
