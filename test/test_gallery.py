@@ -150,7 +150,7 @@ def test_grid_layout_and_bad_input(run_result, tmp_path):
 def test_minimum_panels_say_what_holding_them_takes(run_result):
     problem, result = run_result
     note = load_note(problem.posture(result.minima[0].x))
-    assert note.startswith('max |τ| ') and ' of its effort limit' in note and ', feet ' in note
+    assert note.startswith('max |τ| ') and ' of limits)' in note and ', feet ' in note
     shares = [int(p.rstrip('%')) for p in note.split(', feet ')[1].split('/')]
     assert len(shares) == 2 and abs(sum(shares) - 100) <= 1
 

@@ -48,9 +48,9 @@ def load_note(posture: Posture) -> str:
     """What holding a posture takes: largest torque, share of the effort limits, feet shares."""
     torque = f'max |τ| {posture.max_torque:.0f} N·m'
     if posture.effort_ratio is not None:
-        torque += f', every joint within {posture.effort_ratio:.0%} of its effort limit'
+        torque += f' (≤ {posture.effort_ratio:.0%} of limits)'
     if posture.over_effort_limit:
-        torque += ' OVER THE LIMIT'
+        torque += ' OVER A LIMIT'
     forces = [f.normal_force for f in posture.feet]
     total = sum(forces)
     if len(forces) < 2 or not total > 0.0:
