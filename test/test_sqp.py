@@ -240,3 +240,22 @@ def test_solvers_run_on_one_blas_thread_and_restore_the_users():
     inside = one_blas_thread(blas_threads)()
     assert inside and all(n == 1 for n in inside)
     assert blas_threads() == before
+
+
+def test_an_inconsistent_qp_that_defeats_a_high_slack_price_still_gives_a_step():
+    # Recorded from a uniform start on WAREC-1 (S1): rows violated by up to 0.62 m, a BFGS
+    # matrix of condition 1e8, the merit's penalty at its cap. At the slack price 10 × 1e4
+    # both DAQP and OSQP fail on the elastic QP; a lower price still gives a step.
+    from pathlib import Path
+
+    from mpm_ros.core.qp import DaqpSolver, QpProblem, elastic
+
+    data = np.load(Path(__file__).parent / 'data' / 'elastic_qp_uniform_start.npz')
+    qp = QpProblem(*(data[k] for k in ('P', 'c', 'A_eq', 'b_eq', 'A_in', 'b_in', 'lower',
+                                       'upper')))
+    penalty = float(data['penalty'])
+    assert not DaqpSolver().solve(qp).solved
+    assert not DaqpSolver().solve(elastic(qp, 10.0 * penalty).qp).solved
+    solution, relaxed = SqpSolver(None)._solve_qp(qp, penalty)  # type: ignore[arg-type]
+    assert relaxed and solution.solved
+    assert np.all(solution.x >= qp.lower - 1e-9) and np.all(solution.x <= qp.upper + 1e-9)

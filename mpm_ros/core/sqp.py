@@ -401,8 +401,16 @@ class SqpSolver:
         solution = self._qp.solve(qp)
         if solution.solved:
             return solution, False
-        soft = elastic(qp, max(self.settings.elastic_penalty, 10.0 * penalty))
+        price = max(self.settings.elastic_penalty, 10.0 * penalty)
+        soft = elastic(qp, price)
         relaxed = self._qp.solve(soft.qp)
+        while not relaxed.solved and price > self.settings.elastic_penalty:
+            # A slack price far above the model's curvature (1e5 against a Hessian of 1e7 and
+            # rows violated by decimetres: measured from uniform starts) defeats both solvers;
+            # a lower one still gives a step towards feasibility.
+            price = max(self.settings.elastic_penalty, 0.1 * price)
+            soft = elastic(qp, price)
+            relaxed = self._qp.solve(soft.qp)
         if not relaxed.solved and not isinstance(self._qp, OsqpSolver):
             # An ill-conditioned elastic QP can defeat the active-set solver: ADMM still copes.
             relaxed = OsqpSolver().solve(soft.qp)
