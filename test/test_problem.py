@@ -311,15 +311,36 @@ def test_check_rejects_lifted_foot_and_penetration():
     assert problem.check(q).min_distance < problem.check(problem.nominal_x).min_distance
 
 
-def test_a_failed_penetration_query_reads_as_the_deepest_overlap(contact):
+def test_a_failed_penetration_query_reads_as_its_bounding_spheres(contact):
     # coal answers -DBL_MAX when EPA fails on a deep overlap; no QP may see that number.
     collisions = contact.collisions
+    kin = contact.kinematics.at(contact.nominal_x, derivatives=True)
     pairs = np.arange(3)
     reported = np.array([0.02, -np.finfo(float).max, np.nan])
-    plausible = collisions._plausible(pairs, reported)
+    plausible = collisions._plausible(kin, pairs, reported)
+    spheres = collisions._sphere_pieces(kin, pairs)
     assert plausible[0] == 0.02
-    assert np.all(np.isfinite(plausible)) and np.all(plausible[1:] < 0.0)
-    assert np.all(plausible[1:] >= -10.0)
+    assert np.array_equal(plausible[1:], spheres[3][1:])
+    a, b, normals, clearance = spheres
+    assert np.allclose(np.einsum('ij,ij->i', normals, b - a), clearance)
+    assert np.all(clearance <= collisions.distances(kin)[pairs] + 1e-12)  # a lower bound
+
+
+def test_the_witnesses_of_a_failed_query_are_bounded_rows(contact):
+    # A uniform start on the default robot where coal's EPA fails on the two front knees (its
+    # nearest points were ~1e304 m, and the QP's bounds -DBL_MAX; 1 in 600 uniform starts).
+    x = np.load(Path(__file__).parent / 'data' / 'failed_epa_posture.npy')
+    collisions = contact.collisions
+    kin = contact.kinematics.at(x, derivatives=True)
+    state = collisions.evaluate(kin)
+    knees = collisions.labels.index('fl_knee_pitch_link / rl_knee_pitch_link')
+    assert knees in state.pairs
+    distance = state.distances[list(state.pairs).index(knees)]
+    assert -collisions._pair_radii[knees] <= distance < 0.0
+    linearization = contact.linearize(contact.evaluate(x), refine=True)
+    assert np.all(np.abs(linearization.ineq) < 1.0)
+    assert np.all(np.abs(linearization.ineq_jacobian) < 10.0)
+    assert not contact.check(x).feasible
 
 
 def test_the_ground_keeps_every_link_but_the_feet_above_it():

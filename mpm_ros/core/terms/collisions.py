@@ -203,6 +203,7 @@ class Collisions:
         self._centred = bool(np.all(self._geom_centers == 0.0))
         self._queried: FloatArray | None = None  # the q of the last batch of distance queries
         radius = np.array(radii)
+        self._radii = radius
         self._pair_radii = radius[self._first] + radius[self._second] if pairs else \
             np.zeros(0)
         self._deepest = np.where(self._ground_pairs, -GROUND_DEEPEST_M, -self._pair_radii)
@@ -239,19 +240,53 @@ class Collisions:
         self._place(kin)
         pin.computeDistances(self.geom_model, self._geom_data)
         self._queried = kin.q
-        return self._plausible(np.arange(self.count),
+        return self._plausible(kin, np.arange(self.count),
                                np.array([r.min_distance for r in self._geom_data.distanceResults]))
 
-    def _plausible(self, pairs: IntArray, distances: FloatArray) -> FloatArray:
-        """Distances with coal's failed penetration queries replaced by the deepest possible.
+    def _plausible(self, kin: Kinematics, pairs: IntArray, distances: FloatArray) -> FloatArray:
+        """Distances with coal's failed penetration queries replaced by the spheres' clearance.
 
-        When EPA fails on a deep overlap coal reports −DBL_MAX (measured: a line-search trial
-        on WAREC-1), which would pass as data into the QPs; no overlap is deeper than the sum
-        of the two bounding radii, so that is what such a pair reports (still infeasible; for
-        the unbounded ground, ``GROUND_DEEPEST_M``).
+        When EPA fails on a deep overlap coal reports −DBL_MAX, nearest points and normal of
+        the same size (measured: 1 in 600 uniform starts on WAREC-1), which would pass as data
+        into the QPs. Such a pair reads as the clearance of its bounding spheres instead: a
+        lower bound on the signed distance (a translation of that length separates the spheres
+        and so the bodies), negative since they overlap, and the value of its fallback piece.
         """
-        deepest = self._deepest[pairs]
-        return np.where(np.isfinite(distances) & (distances >= deepest), distances, deepest)
+        failed = ~self._answered(pairs, distances)
+        if not failed.any():
+            return distances
+        plausible = distances.copy()
+        plausible[failed] = self._sphere_pieces(kin, pairs[failed])[3]
+        return plausible
+
+    def _answered(self, pairs: IntArray, distances: FloatArray) -> npt.NDArray[np.bool_]:
+        """Whether each query answered: a finite distance no deeper than the pair can overlap."""
+        return np.isfinite(distances) & (distances >= self._deepest[pairs])
+
+    def _sphere_pieces(self, kin: Kinematics, pairs: IntArray,
+                       ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Each pair's bounding-sphere piece in the world: points a, b, normal (a to b), gap.
+
+        a and b are the spheres' points along the line of their centres, so nᵀ(b − a) is the
+        spheres' clearance; against the ground the normal points down and b lies under a.
+        """
+        oMg = kin.geometry_placements
+        first, second = self._first[pairs], self._second[pairs]
+        centers_a = np.array([oMg[int(g)].act(self._geom_centers[g]) for g in first])
+        centers_b = np.array([oMg[int(g)].act(self._geom_centers[g]) for g in second])
+        radii = self._radii
+        gap = centers_b - centers_a
+        length = np.linalg.norm(gap, axis=1)
+        down = np.array([0.0, 0.0, -1.0])
+        normals = np.where((length > 0.0)[:, None], gap / np.maximum(length, 1e-300)[:, None],
+                           down)
+        ground = self._ground_pairs[pairs]
+        normals[ground] = down
+        a = centers_a + radii[first][:, None] * normals
+        b = centers_b - radii[second][:, None] * normals
+        b[ground] = a[ground] * np.array([1.0, 1.0, 0.0])
+        clearance = np.where(ground, a[:, 2], length - radii[first] - radii[second])
+        return a, b, normals, clearance
 
     def candidates(self, kin: Kinematics, reach: float) -> IntArray:
         """Pairs whose bounding spheres are within ``reach`` (m) of each other."""
@@ -272,7 +307,7 @@ class Collisions:
         reach = self.margin + self.activation_distance
         candidates = self.candidates(kin, reach)
         self._place(kin)
-        distances = self._plausible(candidates, np.array([pin.computeDistance(
+        distances = self._plausible(kin, candidates, np.array([pin.computeDistance(
             self.geom_model, self._geom_data, int(k)).min_distance for k in candidates]))
         self._queried = kin.q
         near = distances < reach
@@ -283,7 +318,7 @@ class Collisions:
         self._place(kin)
         self._queried = None
         chosen = np.asarray(pairs, dtype=np.intp)
-        return PairState(chosen, self._plausible(chosen, np.array([pin.computeDistance(
+        return PairState(chosen, self._plausible(kin, chosen, np.array([pin.computeDistance(
             self.geom_model, self._geom_data, int(k)).min_distance for k in chosen])))
 
     def witnesses(self, kin: Kinematics, state: PairState) -> Pieces:
@@ -299,19 +334,24 @@ class Collisions:
         fresh = self._queried is not None and np.array_equal(self._queried, kin.q)
         if not fresh:
             self._place(kin)
-        oMg = kin.geometry_placements
         results = self._geom_data.distanceResults
-        points_a, points_b, normals = [], [], []
-        for k in state.pairs:
-            k = int(k)
-            result = results[k] if fresh else \
-                pin.computeDistance(self.geom_model, self._geom_data, k)
-            first, second = oMg[int(self._first[k])], oMg[int(self._second[k])]
-            points_a.append(first.actInv(np.array(result.getNearestPoint1())))
-            points_b.append(second.actInv(np.array(result.getNearestPoint2())))
-            normals.append(first.rotation.T @ np.array(result.normal))
+        queried = [results[int(k)] if fresh else
+                   pin.computeDistance(self.geom_model, self._geom_data, int(k))
+                   for k in state.pairs]
+        points_a = np.array([result.getNearestPoint1() for result in queried])
+        points_b = np.array([result.getNearestPoint2() for result in queried])
+        normals = np.array([result.normal for result in queried])
+        failed = ~self._answered(state.pairs, np.array([r.min_distance for r in queried])) | \
+            ~np.isfinite(points_a).all(axis=1) | ~np.isfinite(points_b).all(axis=1) | \
+            ~np.isfinite(normals).all(axis=1)
+        if failed.any():
+            fallback = self._sphere_pieces(kin, state.pairs[failed])
+            points_a[failed], points_b[failed], normals[failed] = fallback[:3]
+        rot_a, pos_a, rot_b, pos_b = self._frames(kin, state.pairs)
         return Pieces(state.pairs, np.zeros(state.pairs.size, dtype=np.intp),
-                      np.array(points_a), np.array(points_b), np.array(normals))
+                      np.einsum('kji,kj->ki', rot_a, points_a - pos_a),
+                      np.einsum('kji,kj->ki', rot_b, points_b - pos_b),
+                      np.einsum('kji,kj->ki', rot_a, normals))
 
     def near_margin(self, state: PairState) -> PairState:
         """The pairs of ``state`` within the probe band of their margin."""
@@ -371,6 +411,8 @@ class Collisions:
                                  rotation @ (second.translation - b_world) + b_world)
                 self._geom_data.oMg[int(self._second[k])] = tilted
                 result = pin.computeDistance(self.geom_model, self._geom_data, k)
+                if not self._answered(np.array([k]), np.array([result.min_distance]))[0]:
+                    continue  # a failed query adds no piece (the witness has the fallback)
                 point_a = first.actInv(np.array(result.getNearestPoint1()))
                 point_b = tilted.actInv(np.array(result.getNearestPoint2()))
                 if any(np.abs(point_a - a).max() < SAME_POINT_M and
@@ -387,16 +429,21 @@ class Collisions:
                       np.array([f[2] for f in found]), np.array([f[3] for f in found]),
                       np.array([f[4] for f in found]))
 
+    def _frames(self, kin: Kinematics, pairs: IntArray,
+                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Rotations and positions of each pair's first and second geometry at ``kin``."""
+        oMg = kin.geometry_placements
+        first, second = self._first[pairs], self._second[pairs]
+        return (np.array([oMg[int(g)].rotation for g in first]),
+                np.array([oMg[int(g)].translation for g in first]),
+                np.array([oMg[int(g)].rotation for g in second]),
+                np.array([oMg[int(g)].translation for g in second]))
+
     def rows(self, kin: Kinematics, pieces: Pieces) -> tuple[FloatArray, FloatArray]:
         """Each piece's row margin − φ at ``kin`` and its gradient (``kin`` with derivatives)."""
         if not len(pieces):
             return np.zeros(0), np.zeros((0, self.model.nv))
-        oMg = kin.geometry_placements
-        first, second = self._first[pieces.pairs], self._second[pieces.pairs]
-        rot_a = np.array([oMg[int(g)].rotation for g in first])
-        pos_a = np.array([oMg[int(g)].translation for g in first])
-        rot_b = np.array([oMg[int(g)].rotation for g in second])
-        pos_b = np.array([oMg[int(g)].translation for g in second])
+        rot_a, pos_a, rot_b, pos_b = self._frames(kin, pieces.pairs)
         a = np.einsum('kij,kj->ki', rot_a, pieces.points_a) + pos_a
         b = np.einsum('kij,kj->ki', rot_b, pieces.points_b) + pos_b
         normals = np.einsum('kij,kj->ki', rot_a, pieces.normals_a)
