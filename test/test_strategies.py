@@ -131,7 +131,7 @@ def test_impossible_run_configs_are_refused(bad):
 
 def test_strategy_objects_answer_centre_and_start_i(search):
     problem, solver = search.problem(SPEC)
-    assert STRATEGIES == ('mpm', 'nominal', 'uniform')
+    assert STRATEGIES == ('mpm', 'nominal', 'uniform', 'auto')  # auto: test_auto.py
     with pytest.raises(ConfigError, match='valid: mpm, nominal, uniform'):
         strategy_named('auto')
     nominal = strategy_named('nominal')

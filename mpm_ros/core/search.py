@@ -10,10 +10,19 @@ by why they were not.
 
 The calling process solves start indices 0, W, 2W, ... while the ``W − 1`` worker processes of
 a :class:`~mpm_ros.core.workers.WorkerPool` solve the others and report back.
+
+``auto`` (:class:`~mpm_ros.core.strategies.Allocator`) chooses each start's strategy from what
+has come back, so its loop hands out one start at a time: to itself, and to each worker
+(:data:`AUTO_QUEUED` queued at most, so that no worker waits while this process solves).
+Max-σ-Min's maximization runs in this process when its arm is first chosen. Reproducible: with
+one worker, a run the solve limit ends before the budget does decides and solves the same way
+for the same seed. Not reproducible: with several workers (the choices depend on which solve
+comes back first) or when the budget cuts the run (the horizon is measured in seconds).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 import math
@@ -30,12 +39,17 @@ from mpm_ros.core.errors import ConfigError, InvalidInputError, choices_message
 from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
 from mpm_ros.core.sqp import SqpResult, SqpSettings
 from mpm_ros.core.strategies import (
+    AUTO,
     LOCAL_SOLVERS,
     STRATEGIES,
+    Allocator,
     LocalSolve,
     LocalSolver,
+    MaxSigmaMin,
+    NominalSampling,
     SearchProblem,
     Starts,
+    UniformSampling,
     local_solve,
     strategy_named,
 )
@@ -50,6 +64,11 @@ GRACE_S = 0.5
 DROPPED_STATUSES = ('nonfinite', 'qp_failure')
 # Statuses of a solve that stopped short of its first-order test.
 STALLED_STATUSES = ('stalled', 'iteration_limit')
+# auto: starts queued per worker beyond the one it solves (a worker never waits for this
+# process's own solve or maximization to end; choices are at most this many solves stale).
+AUTO_QUEUED = 2
+# Third entropy word of auto's draws (start i's own draws use (seed, i)).
+AUTO_STREAM = 0x6175746F
 
 
 @dataclass(frozen=True)
@@ -57,11 +76,14 @@ class RunConfig:
     """One run of a strategy.
 
     Attributes:
-        strategy: 'mpm', 'nominal' or 'uniform'.
+        strategy: 'mpm', 'nominal', 'uniform' or 'auto' (each start from one of the three,
+            chosen by what they have yielded so far: :class:`~mpm_ros.core.strategies.Allocator`).
         budget_s: wall-clock budget of the whole run (maximization included), seconds.
         max_postures: stop once this many distinct feasible minima are found (None: no cap).
         sigma: perturbation standard deviation in compared-coordinate units (radians); None
-            uses the strategy's default (``default_sigma_deg`` of its strategy object).
+            uses the strategy's default (``default_sigma_deg`` of its strategy object; auto:
+            each arm its own, 20° for nominal sampling and 5° for Max-σ-Min; a given sigma
+            applies to both).
         seed: seed of the start sequence; None draws one (reported in the result).
         workers: processes solving (the caller counts as one); None uses every core.
         max_solves: stop after this many local solves (None: no cap).
@@ -125,6 +147,8 @@ class RunConfig:
         """σ in radians."""
         if self.sigma is not None:
             return self.sigma
+        if self.strategy == AUTO:  # auto reports its nominal arm's σ
+            return math.radians(NominalSampling.default_sigma_deg)
         return math.radians(strategy_named(self.strategy).default_sigma_deg)
 
     @property
@@ -146,10 +170,14 @@ class RunStats:
         saddles_escaped: saddles the solves went on downhill from.
         distinct: distinct certified minima.
         isolated: those without a flat direction.
-        elapsed_s, time_to_first_s (first certified minimum), maximization_s.
+        elapsed_s, time_to_first_s (first certified minimum): seconds from the call.
+        maximization_s: how long the maximization took (Max-σ-Min: from the call; auto: from
+            when its Max-σ-Min arm was first chosen); None when there was none.
         dropped: solves that gave no usable point (non-finite, QP failure, exception).
         worker_failures: worker processes that died.
         workers: processes that solved.
+        arm_solves: auto only: starts handed out per arm, (name, count) in
+            :data:`~mpm_ros.core.strategies.ARMS` order (empty for the other strategies).
 
     """
 
@@ -167,6 +195,7 @@ class RunStats:
     stalled: int = 0
     certified: int = 0
     saddles_escaped: int = 0
+    arm_solves: tuple[tuple[str, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -233,17 +262,27 @@ class _Run:
     request_id: int = 0
     pending: set[Any] = field(default_factory=set)
     tally: Tally = field(default_factory=Tally)
+    # auto: told of every finished solve (solve, certified minimum, new) and of every start
+    # that came back without a solve (its index).
+    on_record: Callable[[LocalSolve, bool, bool], None] | None = None
+    on_lost: Callable[[int], None] | None = None
+    # auto: each worker's (pid) starts handed out and not yet done, oldest first.
+    assigned: dict[int, deque[int]] = field(default_factory=dict)
+    returned: set[int] = field(default_factory=set)
 
     def record(self, solve: LocalSolve) -> None:
         """Count a solve, keep its minimum if it is feasible, tell the callback."""
-        if not self.tally.count(solve):
-            return
-        assert solve.flat_directions is not None
-        is_new = self.minima.add(Minimum(
-            x=solve.x, coordinates=self.problem.coordinates(solve.x), cost=solve.cost,
-            flat_directions=solve.flat_directions, solve_index=solve.index,
-            kkt_residual=solve.kkt_residual, min_curvature=solve.min_curvature))
-        if self.on_solve is not None:
+        certified = self.tally.count(solve)
+        is_new = False
+        if certified:
+            assert solve.flat_directions is not None
+            is_new = self.minima.add(Minimum(
+                x=solve.x, coordinates=self.problem.coordinates(solve.x), cost=solve.cost,
+                flat_directions=solve.flat_directions, solve_index=solve.index,
+                kkt_residual=solve.kkt_residual, min_curvature=solve.min_curvature))
+        if self.on_record is not None:
+            self.on_record(solve, certified, is_new)
+        if certified and self.on_solve is not None:
             self.on_solve(solve, self.minima.sorted(), is_new)
 
     def solve_own(self, solver: LocalSolver, starts: Starts, index: int, deadline: float,
@@ -255,6 +294,8 @@ class _Run:
             self.tally.dropped += 1
             self.warnings.append(f'start {index} dropped: {type(exc).__name__}: {exc}')
             self.tally.solves += 1
+            if self.on_lost is not None:
+                self.on_lost(index)
             return
         self.record(solve)
         if self.pool is not None:
@@ -267,10 +308,18 @@ class _Run:
             if rid != self.request_id:
                 continue
             if kind == 'solve':
+                self.returned.add(payload.index)
                 self.record(payload)
             elif kind == 'error':
                 self.tally.dropped += 1
             elif kind == 'done':
+                indices = self.assigned.get(payload)
+                if indices:
+                    index = indices.popleft()
+                    if index not in self.returned and self.on_lost is not None:
+                        self.on_lost(index)
+                    if indices:  # more of its starts to come
+                        continue
                 self.pending.difference_update([p for p in self.pending if p.pid == payload])
         for process in list(self.pending):
             if not process.is_alive():
@@ -283,11 +332,41 @@ class _Run:
                 and not should_stop():
             self.drain(0.05)
 
+    def solve_interleaved(self, solver: LocalSolver, starts: Starts, workers: int,
+                          config: RunConfig, deadline: float, t0: float,
+                          should_stop: Callable[[], bool]) -> str:
+        """Solve this process's slot 0 of ``workers`` start sequences; why it ended."""
+        own_indices = start_indices(0, workers, config.max_solves)
+        while (stop_reason := self.end_reason(deadline, config.max_postures, should_stop)) \
+                is None:
+            index = next(own_indices, None)
+            if index is None:
+                self.wait_for_workers(deadline, should_stop)
+                return 'max_solves'
+            self.solve_own(solver, starts, index, deadline, t0, should_stop)
+        return stop_reason
+
+    def assign(self, number: int, task: Task, index: int) -> None:
+        """Hand start ``index`` (a task of that one start) to worker ``number`` (auto)."""
+        assert self.pool is not None
+        process = self.pool.assign(number, task)
+        self.assigned.setdefault(process.pid, deque()).append(index)
+        self.pending.add(process)
+
     def stop_workers(self) -> None:
         """Stop the workers' solves and collect those in flight, briefly."""
         if self.pool is None:
             return
         self.pool.stop.set()
+        if self.assigned:
+            # auto's starts still queued will never be solved: stop waiting for them.
+            for pid, count in self.pool.withdraw().items():
+                indices = self.assigned.get(pid, deque())
+                for _ in range(min(count, len(indices))):
+                    indices.pop()
+                if not indices:
+                    self.pending.difference_update(
+                        [p for p in self.pending if p.pid == pid])
         grace_end = time.monotonic() + GRACE_S
         while self.pending and time.monotonic() < grace_end:
             self.drain(0.02)
@@ -386,33 +465,36 @@ class Search:
             run.pool.ensure(workers - 1)
             run.request_id = run.pool.new_request()
 
-        strategy = strategy_named(config.strategy)
         _, centre_solver = self.problem(spec, config.centre_solver or config.local_solver,
                                         config.sqp)
-        centre, local_maximum, maximum_certificate = strategy.centre(
-            problem, centre_solver, origin, t0 + config.maximization_share * config.budget_s,
-            should_stop)
-        maximization_s = time.monotonic() - t0 if local_maximum is not None else None
+        arm_solves: tuple[tuple[str, int], ...] = ()
+        if config.strategy == AUTO:
+            auto = _Auto(run, spec, problem, centre_solver, config, origin, seed, t0, deadline,
+                         workers, should_stop)
+            stop_reason = auto.run(solver)
+            centre, local_maximum, maximum_certificate = auto.centre, auto.local_maximum, \
+                auto.maximum_certificate
+            maximization_s = auto.maximization_s
+            arm_solves = auto.allocator.solves()
+        else:
+            strategy = strategy_named(config.strategy)
+            centre, local_maximum, maximum_certificate = strategy.centre(
+                problem, centre_solver, origin,
+                t0 + config.maximization_share * config.budget_s, should_stop)
+            maximization_s = time.monotonic() - t0 if local_maximum is not None else None
+            starts = Starts(strategy, centre, config.effective_sigma, seed)
+            if run.pool is not None:
+                # The caller is slot 0 of ``workers`` interleaved start sequences.
+                task = Task(request_id=run.request_id, spec=spec, starts=starts,
+                            deadline=deadline, t0=t0, max_solves=config.max_solves,
+                            sqp=config.sqp, local_solver=config.local_solver, stride=workers)
+                run.pending = set(run.pool.submit(task, workers - 1))
+            stop_reason = run.solve_interleaved(solver, starts, workers, config, deadline, t0,
+                                                should_stop)
+        run.stop_workers()
         if maximum_certificate is not None and not maximum_certificate.certified:
             run.warnings.append(f'the local maximum is not certified: '
                                 f'{maximum_certificate.reason}')
-        starts = Starts(strategy, centre, config.effective_sigma, seed)
-        if run.pool is not None:
-            # The caller is slot 0 of ``workers`` interleaved start sequences.
-            task = Task(request_id=run.request_id, spec=spec, starts=starts, deadline=deadline,
-                        t0=t0, max_solves=config.max_solves, sqp=config.sqp,
-                        local_solver=config.local_solver, stride=workers)
-            run.pending = set(run.pool.submit(task, workers - 1))
-        own_indices = start_indices(0, workers, config.max_solves)
-        while (stop_reason := run.end_reason(deadline, config.max_postures, should_stop)) \
-                is None:
-            index = next(own_indices, None)
-            if index is None:
-                stop_reason = 'max_solves'
-                run.wait_for_workers(deadline, should_stop)
-                break
-            run.solve_own(solver, starts, index, deadline, t0, should_stop)
-        run.stop_workers()
         minima = run.minima.sorted()
         tally = run.tally
         stats = RunStats(
@@ -421,12 +503,152 @@ class Search:
             elapsed_s=time.monotonic() - t0, time_to_first_s=tally.first_certified_s,
             maximization_s=maximization_s, dropped=tally.dropped,
             worker_failures=tally.worker_failures, workers=workers, stalled=tally.stalled,
-            certified=tally.certified, saddles_escaped=tally.saddles_escaped)
-        return RunResult(strategy=config.strategy, seed=seed, sigma=starts.sigma, minima=minima,
+            certified=tally.certified, saddles_escaped=tally.saddles_escaped,
+            arm_solves=arm_solves)
+        return RunResult(strategy=config.strategy, seed=seed, sigma=config.effective_sigma,
+                         minima=minima,
                          nominal_x=problem.nominal_x, local_maximum=local_maximum, stats=stats,
                          stop_reason=stop_reason, warnings=tuple(run.warnings),
                          maximum_certificate=maximum_certificate,
                          explore_from=config.explore_from, centre_x=centre)
+
+
+class _Auto:
+    """The ``auto`` side of one run: the allocator, each arm's starts, the lazy maximization."""
+
+    def __init__(self, run: _Run, spec: ProblemSpec, problem: SearchProblem,
+                 centre_solver: LocalSolver, config: RunConfig, origin: FloatArray, seed: int,
+                 t0: float, deadline: float, workers: int,
+                 should_stop: Callable[[], bool]) -> None:
+        """Nothing is solved yet; the nominal and uniform arms' starts are known already."""
+        self.run_ = run
+        self.spec = spec
+        self.problem = problem
+        self.centre_solver = centre_solver
+        self.config = config
+        self.origin = origin
+        self.seed = seed
+        self.t0 = t0
+        self.deadline = deadline
+        self.workers = workers
+        self.should_stop = should_stop
+        self.allocator = Allocator(problem.cost_resolution)
+        sigma = config.sigma
+        self.starts: dict[str, Starts] = {
+            NominalSampling.name: Starts(
+                NominalSampling(), origin,
+                sigma if sigma is not None else math.radians(NominalSampling.default_sigma_deg),
+                seed),
+            UniformSampling.name: Starts(UniformSampling(), origin, 0.0, seed)}
+        self.mpm_sigma = sigma if sigma is not None else \
+            math.radians(MaxSigmaMin.default_sigma_deg)
+        self.arm_of: dict[int, str] = {}
+        self.next_index = 0
+        self.exhausted = False  # the solve limit is reached: no more starts
+        self.seconds = 0.0  # of the finished solves and the maximization, every process
+        self.work = 0.0  # their SQP iterations
+        self.centre: FloatArray = origin
+        self.local_maximum: SqpResult | None = None
+        self.maximum_certificate: Certificate | None = None
+        self.maximization_s: float | None = None
+        run.on_record = self.observe
+        run.on_lost = self.lost
+
+    def observe(self, solve: LocalSolve, certified: bool, new: bool) -> None:
+        """A solve came back: tell the allocator, and time it for the horizon."""
+        self.seconds += solve.elapsed_s
+        self.work += solve.iterations
+        self.allocator.record(self.arm_of.get(solve.index, solve.arm), solve.iterations,
+                              solve.cost if certified else None, new)
+
+    def lost(self, index: int) -> None:
+        """A start came back without a solve (it raised)."""
+        if index in self.arm_of:
+            self.allocator.dropped(self.arm_of[index])
+
+    def horizon(self) -> float:
+        """SQP iterations the run can still do: every process, budget and solve limit."""
+        processes = 1 + (sum(1 for p in self.run_.pool.processes[:self.workers - 1]
+                             if p.is_alive()) if self.run_.pool is not None else 0)
+        remaining_s = max(0.0, self.deadline - time.monotonic())
+        by_time = remaining_s * processes * self.work / self.seconds \
+            if self.work > 0 and self.seconds > 0 else math.inf
+        by_solves = math.inf
+        if self.config.max_solves is not None:
+            by_solves = (self.config.max_solves - self.next_index) * \
+                self.allocator.mean_work()
+        return min(by_time, by_solves)
+
+    def next_start(self) -> tuple[int, Starts] | None:
+        """The next start (index and its arm's starts); None at the solve limit or the end."""
+        if self.config.max_solves is not None and self.next_index >= self.config.max_solves:
+            self.exhausted = True
+            return None
+        # The Thompson draws of start i come from (seed, i): a one-worker run with a solve
+        # limit chooses the same way every time.
+        draws = np.random.default_rng([self.seed, self.next_index, AUTO_STREAM])
+        arm = self.allocator.choose(self.horizon(), draws)
+        if arm not in self.starts:
+            self.maximize()
+            if time.monotonic() >= self.deadline or self.should_stop():
+                return None
+        index = self.next_index
+        self.next_index += 1
+        self.arm_of[index] = arm
+        self.allocator.started(arm)
+        return index, self.starts[arm]
+
+    def maximize(self) -> None:
+        """Max-σ-Min's maximization, from the origin, at most its share of the time left."""
+        began = time.monotonic()
+        share = self.config.maximization_share * max(0.0, self.deadline - began)
+        centre, maximum, certificate = MaxSigmaMin().centre(
+            self.problem, self.centre_solver, self.origin, began + share, self.should_stop)
+        self.maximization_s = time.monotonic() - began
+        self.centre, self.local_maximum, self.maximum_certificate = centre, maximum, certificate
+        iterations = maximum.iterations if maximum is not None else 0
+        self.seconds += self.maximization_s
+        self.work += iterations
+        self.allocator.maximization_done(iterations)
+        self.starts[MaxSigmaMin.name] = Starts(MaxSigmaMin(), centre, self.mpm_sigma, self.seed)
+
+    def task(self, index: int, starts: Starts) -> Task:
+        """A worker's task of the one start ``index``."""
+        return Task(request_id=self.run_.request_id, spec=self.spec, starts=starts,
+                    deadline=self.deadline, t0=self.t0, max_solves=index + 1,
+                    sqp=self.config.sqp, local_solver=self.config.local_solver, slot=index,
+                    stride=1)
+
+    def feed_workers(self) -> None:
+        """Give every live worker starts until it has ``1 + AUTO_QUEUED`` in hand."""
+        pool = self.run_.pool
+        if pool is None:
+            return
+        for number, process in enumerate(pool.processes[:self.workers - 1]):
+            if not process.is_alive():
+                continue
+            while len(self.run_.assigned.get(process.pid, ())) < 1 + AUTO_QUEUED:
+                start = self.next_start()
+                if start is None:
+                    return
+                index, starts = start
+                self.run_.assign(number, self.task(index, starts), index)
+
+    def run(self, solver: LocalSolver) -> str:
+        """Solve until the budget, the solve limit, the posture limit or a cancel; the reason."""
+        run = self.run_
+        while (stop_reason := run.end_reason(self.deadline, self.config.max_postures,
+                                             self.should_stop)) is None:
+            self.feed_workers()
+            start = self.next_start() if not self.exhausted else None
+            if start is None:
+                if not self.exhausted:
+                    continue  # the maximization took the rest of the time (or a cancel)
+                run.wait_for_workers(self.deadline, self.should_stop)
+                return 'max_solves'
+            index, starts = start
+            run.solve_own(solver, starts, index, self.deadline, self.t0, self.should_stop)
+        return stop_reason
 
 
 def run_search(spec: ProblemSpec, config: RunConfig, on_solve: ProgressCallback | None = None,

@@ -8,6 +8,8 @@ for the same reason. The GIL would serialize threads, hence processes.
 
 Messages from a worker are ``(request_id, kind, payload)``: ``('solve', LocalSolve)``,
 ``('error', text)`` for a start that raised, and ``('done', pid)`` once its indices are spent.
+The paper's strategies send each worker one task for the whole run; ``auto`` sends tasks of one
+start each (:meth:`WorkerPool.assign`), since it chooses every start's strategy as it goes.
 """
 
 from __future__ import annotations
@@ -196,6 +198,32 @@ class WorkerPool:
         for slot, worker in enumerate(used, start=1):
             worker.tasks.put(replace(task, slot=slot))
         return [w.process for w in used]
+
+    def assign(self, number: int, task: Task) -> Any:
+        """Send ``task`` unchanged to worker ``number`` (0-based); returns its process.
+
+        ``auto`` hands out one start at a time this way (a task of one index), a few queued
+        per worker, so that each start's strategy is chosen from what came back so far.
+        """
+        worker = self._workers[number]
+        worker.tasks.put(task)
+        return worker.process
+
+    def withdraw(self) -> dict[int, int]:
+        """Take back the tasks no worker has claimed yet: {worker pid: how many}.
+
+        A task still in its queue's feeder thread cannot be taken back; its deadline (or the
+        stop event) makes the worker skip it.
+        """
+        taken: dict[int, int] = {}
+        for worker in self._workers:
+            try:
+                while True:
+                    worker.tasks.get_nowait()
+                    taken[worker.process.pid] = taken.get(worker.process.pid, 0) + 1
+            except (queue.Empty, EOFError, OSError, ValueError):
+                pass
+        return taken
 
     def poll(self, timeout: float) -> list[tuple[Any, ...]]:
         """Messages from every worker, waiting up to ``timeout`` s for the first one."""
