@@ -17,8 +17,8 @@ import pytest
 
 from mpm_ros.tools import bench, plots
 
-TINY = ['--scenarios', 'S1', '--strategies', 'mpm,nominal', '--budgets', '0.25', '--seeds', '2',
-        '--speed-repeats', '0', '--no-progress']
+TINY = ['--scenarios', 'S1', '--strategies', 'mpm,nominal', '--solvers', 'sqp', '--budgets',
+        '0.5', '--seeds', '2', '--speed-repeats', '0', '--no-progress']
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 
 
@@ -46,20 +46,27 @@ def test_tiny_sweep_rows_resume_and_plots(client: Client, tmp_path: Path,
     assert bench.main(argv) == 0
     rows = _rows(tmp_path)
     assert len(rows) == 4
-    keys = {(r['scenario'], r['strategy'], r['budget_s'], r['seed']) for r in rows}
-    assert keys == {('S1', s, '0.25', str(k)) for s in ('mpm', 'nominal') for k in (0, 1)}
+    keys = {(r['scenario'], r['strategy'], r['solver'], r['budget_s'], r['seed']) for r in rows}
+    assert keys == {('S1', s, 'sqp', '0.5', str(k)) for s in ('mpm', 'nominal') for k in (0, 1)}
     for row in rows:
         assert row['error'] == ''
         assert int(row['local_solves']) >= 1
         distinct, isolated = int(row['distinct']), int(row['isolated'])
-        assert 0 <= isolated <= distinct <= int(row['feasible']) <= int(row['local_solves'])
+        assert 0 <= isolated <= distinct <= int(row['certified']) <= int(row['local_solves'])
         assert int(row['flat']) == distinct - isolated
         assert row['success'] == str(int(distinct > 0))
+        groups = [int(row[name]) for name in bench.GROUP_FIELDS]
+        assert distinct >= groups[0] >= groups[1] >= groups[2]
         if distinct:
             assert float(row['best_cost']) <= float(row['mean_cost'])
             assert math.isfinite(float(row['nominal_distance']))
+            # No closeness term: the best cost is its torques' Σ τ².
+            assert float(row['best_torque_cost']) == pytest.approx(float(row['best_cost']))
+            assert 0 < float(row['best_max_deviation']) <= float(row['best_nominal_distance'])
+            assert 1 <= float(row['mean_hits']) <= int(row['max_hits'])
         else:
             assert math.isnan(float(row['best_cost']))
+        assert row['arm_solves'] == '' and float(row['nominal_weight']) == 0.0
         assert (row['strategy'] == 'mpm') == math.isfinite(float(row['maximization_s']))
         assert row['engine'] == bench.engine_version()
 
@@ -89,9 +96,11 @@ def test_tiny_sweep_rows_resume_and_plots(client: Client, tmp_path: Path,
         pixels = image.imread(tmp_path / name)
         assert pixels.ndim == 3 and pixels.shape[0] > 100 and pixels.shape[1] > 100
     tables = (tmp_path / 'tables.md').read_text()
-    assert '| S1 | mpm | 0.25 | 2 |' in tables
+    assert '| S1 | mpm | sqp | 0.5 | 2 |' in tables
     summary = bench.read_rows(tmp_path / 'summary.csv', bench.SUMMARY_FIELDS)
     assert [(r['strategy'], r['runs']) for r in summary] == [('mpm', '2'), ('nominal', '2')]
+    # Another closeness weight into the same directory is refused, not mixed.
+    assert bench.main(argv + ['--nominal-weight', '1000']) == 2
 
 
 def test_speed_experiment_one_and_two_workers(tmp_path: Path) -> None:
@@ -109,7 +118,7 @@ def test_speed_experiment_one_and_two_workers(tmp_path: Path) -> None:
 
 
 def test_failing_task_is_a_row_with_its_error() -> None:
-    row = bench.run_task(bench.Task('S9', 'mpm', 0.25, 0))
+    row = bench.run_task(bench.Task('S9', 'mpm', 0.5, 0))
     assert row['error'].startswith('ValueError: unknown scenario')
     assert set(row) == set(bench.FIELDS)
 
@@ -149,11 +158,17 @@ def test_presets_and_progress() -> None:
     quick = bench.tasks_of(bench.PRESETS['quick'])
     assert bench.estimate_s(quick, n_workers=2) < 4 * 60
     full = bench.PRESETS['full']
-    assert min(b for b, _ in full.budgets) <= 0.25
-    assert max(n for _, n in full.budgets) == 50
+    seeds = max(n for _, n in full.budgets)
     tasks = bench.tasks_of(full)
     assert len({t.key for t in tasks}) == len(tasks)
-    assert tasks[0].seed == 0 and tasks[-1].seed == 49
+    assert tasks[0].seed == 0 and tasks[-1].seed == seeds - 1
+    # The SLSQP reference solves the paper's three strategies' starts, not auto's.
+    assert set(bench.configurations(full)) == {
+        (s, 'sqp') for s in ('mpm', 'nominal', 'uniform', 'auto')} | {
+        (s, 'slsqp') for s in ('mpm', 'nominal', 'uniform')}
+    closeness = bench.tasks_of(bench.PRESETS['closeness'])
+    assert {t.nominal_weight for t in closeness} == {bench.CLOSENESS_WEIGHT}
+    assert {t.solver for t in closeness} == {'sqp'} and {t.scenario for t in closeness} == {'S1'}
     stream = io.StringIO()
     bar = bench.Progress(3, enabled=True, stream=stream)
     bar.update()
@@ -210,3 +225,43 @@ def test_speed_compares_the_solvers_on_the_same_starts(tmp_path: Path, capsys) -
     with pytest.raises(SystemExit):
         speed.main(['--solvers', 'sqp,cplex'])
     assert "unknown solver 'cplex'; valid: sqp, slsqp, sqp-osqp" in capsys.readouterr().err
+
+
+def test_groups_at_coarser_radii_and_arm_solves() -> None:
+    points = [np.array([0.0, 0.0]), np.array([0.3, 0.0]), np.array([1.5, 0.0]),
+              np.array([3.0, 0.0])]
+    assert [bench.groups(points, r) for r in (0.2, 0.5, 2.0)] == [4, 3, 2]
+    assert bench.groups([], 1.0) == 0
+    text = bench.format_arm_solves((('nominal', 2), ('mpm', 5), ('uniform', 0)))
+    assert text == 'nominal:2 mpm:5 uniform:0'
+    assert bench.parse_arm_solves(text) == {'nominal': 2, 'mpm': 5, 'uniform': 0}
+    assert bench.parse_arm_solves('') == {}
+
+
+def test_auto_goal_compares_auto_with_the_best_of_the_three_at_each_budget() -> None:
+    def row(strategy: str, seed: int, best: float, solver: str = 'sqp') -> dict[str, str]:
+        values = dict.fromkeys(bench.FIELDS, '1')
+        values.update(scenario='S1', strategy=strategy, solver=solver, budget_s='4',
+                      seed=str(seed), best_cost=repr(best), success=str(int(best == best)),
+                      error='', arm_solves='nominal:1 mpm:3 uniform:0' if strategy == 'auto'
+                      else '')
+        return values
+
+    rows = [row('mpm', k, c) for k, c in enumerate((100.0, 120.0))] + \
+        [row('nominal', k, c) for k, c in enumerate((300.0, 200.0))] + \
+        [row('uniform', k, c) for k, c in enumerate((400.0, math.nan))] + \
+        [row('auto', k, c) for k, c in enumerate((104.0, 125.0))] + \
+        [row('mpm', k, 50.0, 'slsqp') for k in range(2)]  # not a contender: another solver
+    summary = bench.summarize(rows)
+    auto = next(s for s in summary if s['strategy'] == 'auto')
+    assert auto['share_mpm'] == pytest.approx(0.75) and auto['share_uniform'] == 0.0
+    (goal,) = bench.auto_goal(summary, rows)
+    assert goal['leader'] == 'mpm' and goal['leader_cost'] == pytest.approx(110.0)
+    assert goal['ratio'] == pytest.approx(114.5 / 110.0) and goal['cost_ok']
+    assert goal['ratio_low'] <= goal['ratio'] <= goal['ratio_high']
+    assert goal['top_success'] == 1.0 and goal['success_ok']
+    worse = [dict(r, best_cost='200.0') if r['strategy'] == 'auto' else r for r in rows]
+    (missed,) = bench.auto_goal(bench.summarize(worse), worse)
+    assert not missed['cost_ok']
+    tables = bench.markdown_tables(summary, [], 4.0, rows)
+    assert '| S1 | 4 | mpm | 110.0 | 114.5 | 1.04' in tables and '| met |' in tables

@@ -1,7 +1,10 @@
 """``mpm-bench``: the paper's evaluation (section IV) on our WAREC-1, and a speed experiment.
 
-A sweep is one Dask task per (scenario, strategy, budget, seed); each task runs one search on a
-Dask worker and returns one CSV row (counts, costs, success, times, diversity). Rows are
+A sweep is one Dask task per (scenario, strategy, local solver, budget, seed); each task runs
+one search on a Dask worker and returns one CSV row (counts, costs, success, times, diversity,
+closeness to the nominal). The paper's three strategies run with the project's SQP and, as a
+reference, with scipy's SLSQP on the same starts (same seed; Max-σ-Min's local maximum found by
+the SQP in both); ``auto`` runs with the SQP. Rows are
 appended to ``runs.csv`` as tasks complete, so an interrupted sweep resumes where it stopped:
 tasks whose key is already in the CSV are skipped. A LocalCluster (``--n-workers`` processes,
 one thread each) is started unless ``--scheduler ADDRESS`` names a running scheduler.
@@ -11,7 +14,8 @@ compete for cores): S1, each strategy with ``workers=1`` and ``workers=2``, a fe
 Then ``summary.csv``, ``speed_summary.csv``, ``tables.md`` and the PNG plots are written.
 
 Scenarios (paper section IV): S1 biped stance, both arms down, no obstacle; S2 the same plus a
-bar (a 6 cm square box, 60 cm long, along y) in front of the left arm at elbow height.
+bar (a 6 cm square box, 60 cm long, along y) in front of the left arm at elbow height. A preset
+may add the closeness term (``ProblemSettings.nominal_weight``) to both.
 """
 
 from __future__ import annotations
@@ -37,28 +41,36 @@ from typing import Any, TextIO
 import numpy as np
 
 from mpm_ros.core.obstacles import Obstacle
-from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, RunResult, Search
-from mpm_ros.core.strategies import STRATEGIES
+from mpm_ros.core.strategies import ARMS, LOCAL_SOLVERS, PAPER_STRATEGIES, STRATEGIES
 
 SCENARIOS: tuple[str, ...] = ('S1', 'S2')
 # In front of the hanging left arm (x = 0, y = 0.40, z 0.6..1.6) at elbow height, 5 cm clear
 # of the nominal posture: arm postures that swing the left arm forward must go around it.
 BAR = Obstacle('bar', 'box', (0.06, 0.6, 0.06), position=(0.15, 0.55, 1.0))
-TASK_FIELDS: tuple[str, ...] = ('scenario', 'strategy', 'budget_s', 'seed')
+TASK_FIELDS: tuple[str, ...] = ('scenario', 'strategy', 'solver', 'budget_s', 'seed')
+# Radii (rad) at which a run's minima are also grouped (greedy by increasing cost: a minimum
+# joins the first kept one within the radius), since distinct minima of WAREC-1 are rarely
+# closer than 0.4 rad.
+GROUP_RADII: tuple[float, ...] = (0.5, 1.0, 2.0)
+GROUP_FIELDS: tuple[str, ...] = tuple(f'groups_{r:g}' for r in GROUP_RADII)
 RESULT_FIELDS: tuple[str, ...] = (
-    'local_solves', 'converged', 'feasible', 'distinct', 'isolated', 'flat', 'success',
-    'best_cost', 'mean_cost', 'median_cost', 'time_to_first_s', 'maximization_s',
-    'elapsed_s', 'pairwise_distance', 'nominal_distance', 'dropped', 'stop_reason',
-    'worker', 'engine', 'error')
+    'local_solves', 'converged', 'feasible', 'certified', 'distinct', 'isolated', 'flat',
+    'success', 'best_cost', 'mean_cost', 'median_cost', 'best_torque_cost',
+    'best_nominal_distance', 'best_max_deviation', 'mean_hits', 'max_hits', *GROUP_FIELDS,
+    'time_to_first_s', 'maximization_s', 'elapsed_s', 'pairwise_distance', 'nominal_distance',
+    'dropped', 'stop_reason', 'arm_solves', 'nominal_weight', 'load1', 'worker', 'engine',
+    'error')
 FIELDS: tuple[str, ...] = TASK_FIELDS + RESULT_FIELDS
 SPEED_FIELDS: tuple[str, ...] = (
     'scenario', 'strategy', 'workers', 'repeat', 'budget_s', 'local_solves', 'feasible',
     'distinct', 'isolated', 'elapsed_s', 'solves_per_s', 'feasible_per_s', 'distinct_per_s',
-    'time_to_first_s', 'maximization_s', 'best_cost', 'engine')
+    'time_to_first_s', 'maximization_s', 'best_cost', 'load1', 'engine')
 ENGINE_PATHS = ('mpm_ros/core', 'urdf')  # what the measured figures depend on
-TASK_OVERHEAD_S = 0.1  # per-task cost beyond the budget (scheduling, flat directions), measured
+# Per-task cost beyond the budget (scheduling, the solve in flight at the deadline), measured.
+TASK_OVERHEAD_S = 0.1
 _SEARCH: dict[str, Search] = {}  # one per process, so a Dask worker loads the robot once
 
 
@@ -73,6 +85,10 @@ class Preset:
         fixed_budget: the budget whose rows the counts and diversity tables and bars use.
         speed_budget: seconds per speed repeat.
         speed_repeats: repeats per (strategy, workers) in the speed experiment.
+        solvers: local solvers; every one but 'sqp' runs only ``reference_strategies``.
+        reference_strategies: the strategies also solved by the reference solvers (auto is
+            not: its starts follow its own solves, so they would not be the same starts).
+        nominal_weight: the closeness term's weight, (N·m)² per rad² (0: the paper's problem).
 
     """
 
@@ -82,32 +98,48 @@ class Preset:
     fixed_budget: float
     speed_budget: float
     speed_repeats: int
+    solvers: tuple[str, ...] = ('sqp',)
+    reference_strategies: tuple[str, ...] = PAPER_STRATEGIES
+    nominal_weight: float = 0.0
 
 
+# The closeness weight of the 'closeness' preset: the cheapest posture of every strategy stayed
+# within 1 rad (joint-space distance) of the nominal in a calibration on S1 (docs/benchmarks.md).
+CLOSENESS_WEIGHT = 1000.0
+# Budgets: a certified local solve of WAREC-1 takes about 0.2–0.5 s on one core and the
+# maximization 0.3–2 s, so 0.25 s barely fits one solve and 20 s holds 40–100.
 PRESETS: dict[str, Preset] = {
     'quick': Preset(scenarios=SCENARIOS, strategies=STRATEGIES,
-                    budgets=((0.25, 6), (1.0, 6), (4.0, 3)), fixed_budget=4.0,
-                    speed_budget=3.0, speed_repeats=1),
+                    budgets=((0.5, 3), (2.0, 2)), fixed_budget=2.0,
+                    speed_budget=3.0, speed_repeats=1, solvers=LOCAL_SOLVERS),
     'full': Preset(scenarios=SCENARIOS, strategies=STRATEGIES,
-                   budgets=((0.25, 50), (0.5, 50), (1.0, 50), (2.0, 40), (4.0, 25), (8.0, 12),
+                   budgets=((0.25, 30), (0.5, 30), (1.0, 30), (2.0, 20), (4.0, 15), (8.0, 12),
                             (20.0, 6)),
-                   fixed_budget=20.0, speed_budget=5.0, speed_repeats=3),
+                   fixed_budget=20.0, speed_budget=5.0, speed_repeats=3, solvers=LOCAL_SOLVERS),
+    'closeness': Preset(scenarios=('S1',), strategies=STRATEGIES,
+                        budgets=((0.25, 10), (0.5, 10), (1.0, 10), (2.0, 8), (4.0, 6),
+                                 (8.0, 4), (20.0, 3)),
+                        fixed_budget=20.0, speed_budget=5.0, speed_repeats=0,
+                        nominal_weight=CLOSENESS_WEIGHT),
 }
 
 
 @dataclass(frozen=True)
 class Task:
-    """One run of the sweep."""
+    """One run of the sweep (``nominal_weight``: of the closeness term, (N·m)² per rad²)."""
 
     scenario: str
     strategy: str
     budget_s: float
     seed: int
+    solver: str = 'sqp'
+    nominal_weight: float = 0.0
 
     @property
-    def key(self) -> tuple[str, str, str, str]:
-        """The resume key, as the CSV spells it."""
-        return (self.scenario, self.strategy, format_budget(self.budget_s), str(self.seed))
+    def key(self) -> tuple[str, str, str, str, str]:
+        """The resume key, as the CSV spells it (``TASK_FIELDS``)."""
+        return (self.scenario, self.strategy, self.solver, format_budget(self.budget_s),
+                str(self.seed))
 
 
 def format_budget(budget_s: float) -> str:
@@ -115,14 +147,24 @@ def format_budget(budget_s: float) -> str:
     return f'{budget_s:g}'
 
 
-def scenario_spec(name: str) -> PostureSpec:
-    """The posture problem of scenario ``name`` ('S1' or 'S2')."""
+def scenario_spec(name: str, nominal_weight: float = 0.0) -> PostureSpec:
+    """The posture problem of scenario ``name`` ('S1' or 'S2'), closeness weight (N·m)²/rad²."""
     config = str(default_config_path())
+    settings = ProblemSettings(nominal_weight=nominal_weight)
     if name == 'S1':
-        return PostureSpec(config)
+        return PostureSpec(config, settings=settings)
     if name == 'S2':
-        return PostureSpec(config, obstacles=(BAR,))
+        return PostureSpec(config, obstacles=(BAR,), settings=settings)
     raise ValueError(f'unknown scenario {name!r}; choose from {", ".join(SCENARIOS)}')
+
+
+def configurations(preset: Preset) -> list[tuple[str, str]]:
+    """The (strategy, solver) pairs of a preset.
+
+    Every strategy with the SQP, the reference strategies with every other solver too.
+    """
+    return [(strategy, solver) for strategy in preset.strategies for solver in preset.solvers
+            if solver == 'sqp' or strategy in preset.reference_strategies]
 
 
 def tasks_of(preset: Preset) -> list[Task]:
@@ -130,10 +172,11 @@ def tasks_of(preset: Preset) -> list[Task]:
     tasks = []
     max_seeds = max(n for _, n in preset.budgets)
     for seed in range(max_seeds):
-        for scenario, strategy, (budget, seeds) in itertools.product(
-                preset.scenarios, preset.strategies, preset.budgets):
+        for scenario, (strategy, solver), (budget, seeds) in itertools.product(
+                preset.scenarios, configurations(preset), preset.budgets):
             if seed < seeds:
-                tasks.append(Task(scenario, strategy, budget, seed))
+                tasks.append(Task(scenario, strategy, budget, seed, solver,
+                                  preset.nominal_weight))
     return tasks
 
 
@@ -202,26 +245,86 @@ def diversity(coordinates: Sequence[np.ndarray], nominal: np.ndarray) -> tuple[f
     return float(np.mean(upper)), to_nominal
 
 
-def record(task: Task, result: RunResult, nominal: np.ndarray, engine: str) -> dict[str, Any]:
-    """The CSV row of one finished run."""
+def groups(coordinates: Sequence[np.ndarray], radius: float) -> int:
+    """How many groups the points (sorted by increasing cost) make at ``radius``.
+
+    Greedy: a point joins the first kept point within ``radius`` (Euclidean), else it is kept.
+    """
+    kept: list[np.ndarray] = []
+    for point in coordinates:
+        if not any(float(np.linalg.norm(point - other)) < radius for other in kept):
+            kept.append(point)
+    return len(kept)
+
+
+def load_average() -> float:
+    """The 1-minute load average (NaN where the OS has none)."""
+    try:
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return math.nan
+
+
+def format_arm_solves(arm_solves: Sequence[tuple[str, int]]) -> str:
+    """``auto``'s starts per arm as written in the CSV: 'nominal:3 mpm:10 uniform:2'."""
+    return ' '.join(f'{name}:{count}' for name, count in arm_solves)
+
+
+def parse_arm_solves(text: str) -> dict[str, int]:
+    """The inverse of :func:`format_arm_solves` (empty for the other strategies)."""
+    return {name: int(count) for name, count in (item.split(':') for item in text.split())}
+
+
+def record(task: Task, result: RunResult, nominal: np.ndarray, engine: str,
+           problem: Any = None) -> dict[str, Any]:
+    """The CSV row of one finished run (``problem``: the torques and joints of the best)."""
     s = result.stats
     costs = [m.cost for m in result.minima]
-    pairwise, to_nominal = diversity([m.coordinates for m in result.minima], nominal)
-    return {
-        'scenario': task.scenario, 'strategy': task.strategy,
+    points = [np.asarray(m.coordinates) for m in result.minima]  # by increasing cost
+    pairwise, to_nominal = diversity(points, nominal)
+    best_torque = best_distance = best_deviation = math.nan
+    if result.minima:
+        best = result.minima[0]
+        best_distance = float(np.linalg.norm(points[0] - nominal))
+        best_deviation = float(np.abs(points[0] - nominal).max()) if points[0].size else 0.0
+        best_torque = float(np.sum(np.square(problem.torques(best.x)))) \
+            if problem is not None and hasattr(problem, 'torques') else math.nan
+    hits = [m.hits for m in result.minima]
+    row = {
+        'scenario': task.scenario, 'strategy': task.strategy, 'solver': task.solver,
         'budget_s': format_budget(task.budget_s), 'seed': task.seed,
         'local_solves': s.local_solves, 'converged': s.converged, 'feasible': s.feasible,
+        'certified': s.certified,
         'distinct': s.distinct, 'isolated': s.isolated, 'flat': s.distinct - s.isolated,
         'success': int(s.distinct > 0),
         'best_cost': min(costs) if costs else math.nan,
         'mean_cost': statistics.fmean(costs) if costs else math.nan,
         'median_cost': statistics.median(costs) if costs else math.nan,
+        'best_torque_cost': best_torque, 'best_nominal_distance': best_distance,
+        'best_max_deviation': best_deviation,
+        'mean_hits': statistics.fmean(hits) if hits else math.nan,
+        'max_hits': max(hits) if hits else 0,
         'time_to_first_s': s.time_to_first_s if s.time_to_first_s is not None else math.nan,
         'maximization_s': s.maximization_s if s.maximization_s is not None else math.nan,
         'elapsed_s': s.elapsed_s, 'pairwise_distance': pairwise,
         'nominal_distance': to_nominal, 'dropped': s.dropped, 'stop_reason': result.stop_reason,
-        'worker': f'{platform.node()}:{os.getpid()}', 'engine': engine, 'error': '',
+        'arm_solves': format_arm_solves(s.arm_solves), 'nominal_weight': task.nominal_weight,
+        'load1': load_average(), 'worker': f'{platform.node()}:{os.getpid()}', 'engine': engine,
+        'error': '',
     }
+    for name, radius in zip(GROUP_FIELDS, GROUP_RADII):
+        row[name] = groups(points, radius)
+    return row
+
+
+def run_config(task: Task) -> RunConfig:
+    """The run of a task, on one worker.
+
+    Max-σ-Min's maximization is always the SQP's, so that a reference solver minimizes from
+    the same starts.
+    """
+    return RunConfig(strategy=task.strategy, budget_s=task.budget_s, seed=task.seed, workers=1,
+                     local_solver=task.solver, centre_solver='sqp')
 
 
 def run_task(task: Task, engine: str = 'unknown') -> dict[str, Any]:
@@ -231,16 +334,17 @@ def run_task(task: Task, engine: str = 'unknown') -> dict[str, Any]:
     failure is visible in the CSV (delete the row to retry it).
     """
     try:
-        spec = scenario_spec(task.scenario)
+        spec = scenario_spec(task.scenario, task.nominal_weight)
         search = _search()
         problem, _ = search.problem(spec)
-        result = search.run(spec, RunConfig(strategy=task.strategy, budget_s=task.budget_s,
-                                            seed=task.seed, workers=1))
-        return record(task, result, np.asarray(problem.coordinates(result.nominal_x)), engine)
+        result = search.run(spec, run_config(task))
+        return record(task, result, np.asarray(problem.coordinates(result.nominal_x)), engine,
+                      problem)
     except Exception as exc:  # noqa: BLE001 - one failing run must not end the sweep
         row: dict[str, Any] = dict.fromkeys(FIELDS, '')
-        row.update(scenario=task.scenario, strategy=task.strategy,
+        row.update(scenario=task.scenario, strategy=task.strategy, solver=task.solver,
                    budget_s=format_budget(task.budget_s), seed=task.seed, engine=engine,
+                   nominal_weight=task.nominal_weight,
                    worker=f'{platform.node()}:{os.getpid()}',
                    error=f'{type(exc).__name__}: {exc}'.replace('\n', ' '))
         return row
@@ -350,27 +454,57 @@ def pending_tasks(tasks: Iterable[Task], csv_path: Path) -> list[Task]:
     return [t for t in tasks if t.key not in done]
 
 
-def run_sweep(client: Any, tasks: Sequence[Task], csv_path: Path, progress: bool = False,
-              engine: str = 'unknown') -> int:
-    """Run the tasks not yet in ``csv_path`` on a Dask client, appending rows as they finish.
+@dataclass(frozen=True)
+class SweepStats:
+    """What a sweep session did, for the throughput figures.
 
-    Returns:
-        The number of tasks run.
+    Attributes:
+        tasks: tasks run.
+        wall_s: wall-clock seconds from the first submission to the last row.
+        task_s: the runs' own seconds summed (each run's elapsed time).
+        workers: Dask worker processes that the scheduler had when the sweep began.
 
     """
+
+    tasks: int = 0
+    wall_s: float = 0.0
+    task_s: float = 0.0
+    workers: int = 0
+
+    @property
+    def tasks_per_s(self) -> float:
+        """Tasks finished per wall-clock second."""
+        return self.tasks / self.wall_s if self.wall_s > 0 else math.nan
+
+    @property
+    def busy_share(self) -> float:
+        """Share of the workers' wall-clock time spent inside runs (1: no scheduling gaps)."""
+        return self.task_s / (self.wall_s * self.workers) if self.wall_s > 0 and \
+            self.workers else math.nan
+
+
+def run_sweep(client: Any, tasks: Sequence[Task], csv_path: Path, progress: bool = False,
+              engine: str = 'unknown') -> SweepStats:
+    """Run the tasks not yet in ``csv_path`` on a Dask client, appending rows as they finish."""
     from distributed import as_completed
 
     todo = pending_tasks(tasks, csv_path)
     if not todo:
-        return 0
+        return SweepStats()
+    workers = len(client.scheduler_info().get('workers', {}))
     writer = CsvAppender(csv_path, FIELDS)
     bar = Progress(len(todo), progress)
+    t0 = time.monotonic()
+    task_s = 0.0
     futures = [client.submit(run_task, task, engine, pure=False, key=f'mpm-bench-{i}-'
                              f'{"-".join(task.key)}-{os.getpid()}-{time.monotonic_ns()}')
                for i, task in enumerate(todo)]
     try:
         for future in as_completed(futures):
-            writer.write(future.result())
+            row = future.result()
+            writer.write(row)
+            elapsed = _float(str(row.get('elapsed_s', '')))
+            task_s += elapsed if math.isfinite(elapsed) else 0.0
             future.release()
             bar.update()
     finally:
@@ -378,7 +512,8 @@ def run_sweep(client: Any, tasks: Sequence[Task], csv_path: Path, progress: bool
         writer.close()
         for future in futures:
             future.cancel()
-    return len(todo)
+    return SweepStats(tasks=len(todo), wall_s=time.monotonic() - t0, task_s=task_s,
+                      workers=workers)
 
 
 def run_speed(csv_path: Path, strategies: Sequence[str], budget_s: float, repeats: int,
@@ -420,7 +555,7 @@ def run_speed(csv_path: Path, strategies: Sequence[str], budget_s: float, repeat
                 'maximization_s': s.maximization_s if s.maximization_s is not None
                 else math.nan,
                 'best_cost': result.minima[0].cost if result.minima else math.nan,
-                'engine': engine})
+                'load1': load_average(), 'engine': engine})
             bar.update()
     finally:
         bar.close()
@@ -453,76 +588,107 @@ def _median(values: Iterable[float]) -> float:
     return statistics.median(finite) if finite else math.nan
 
 
+def label(strategy: str, solver: str) -> str:
+    """A configuration's name in tables and plots: the strategy, '+slsqp' for the reference."""
+    return strategy if solver == 'sqp' else f'{strategy}+{solver}'
+
+
 SUMMARY_FIELDS: tuple[str, ...] = (
-    'scenario', 'strategy', 'budget_s', 'runs', 'errors', 'mean_solves', 'success_rate',
-    'mean_best_cost', 'median_best_cost', 'mean_mean_cost', 'median_distinct',
-    'mean_distinct', 'median_isolated', 'median_flat', 'median_feasible',
+    'scenario', 'strategy', 'solver', 'budget_s', 'runs', 'errors', 'mean_solves',
+    'success_rate', 'mean_best_cost', 'median_best_cost', 'mean_mean_cost', 'median_distinct',
+    'mean_distinct', 'median_certified', 'median_isolated', 'median_flat', 'isolated_share',
+    'median_feasible', 'mean_hits', 'max_hits',
+    *(f'median_{name}' for name in GROUP_FIELDS),
+    'mean_best_torque_cost', 'median_best_nominal_distance', 'median_best_max_deviation',
     'median_time_to_first_s', 'median_maximization_s', 'median_pairwise_distance',
-    'median_nominal_distance', 'distinct_per_s')
+    'median_nominal_distance', 'distinct_per_s', 'median_load1',
+    *(f'share_{arm}' for arm in ARMS))
+_SOLVER_ORDER = {s: i for i, s in enumerate(LOCAL_SOLVERS)}
+_STRATEGY_ORDER = {s: i for i, s in enumerate(STRATEGIES)}
 
 
 def _grouped(rows: Sequence[dict[str, str]], third: str, kind: Callable[[str], Any]
-             ) -> list[tuple[tuple[str, str, Any], list[dict[str, str]]]]:
-    """Rows grouped by (scenario, strategy, kind(row[third])), in scenario/strategy order."""
-    groups: dict[tuple[str, str, Any], list[dict[str, str]]] = {}
+             ) -> list[tuple[tuple[str, str, str, Any], list[dict[str, str]]]]:
+    """Rows grouped by (scenario, strategy, solver, kind(row[third])), in table order."""
+    groups_: dict[tuple[str, str, str, Any], list[dict[str, str]]] = {}
     for row in rows:
-        groups.setdefault((row['scenario'], row['strategy'], kind(row[third])), []).append(row)
-    order = {s: i for i, s in enumerate(STRATEGIES)}
-    return sorted(groups.items(),
-                  key=lambda kv: (kv[0][0], order.get(kv[0][1], 99), kv[0][2]))
+        key = (row['scenario'], row['strategy'], row.get('solver') or 'sqp', kind(row[third]))
+        groups_.setdefault(key, []).append(row)
+    return sorted(groups_.items(),
+                  key=lambda kv: (kv[0][0], _SOLVER_ORDER.get(kv[0][2], 99),
+                                  _STRATEGY_ORDER.get(kv[0][1], 99), kv[0][3]))
 
 
 def summarize(rows: Sequence[dict[str, str]]) -> list[dict[str, Any]]:
-    """One line per (scenario, strategy, budget): means, medians and the success rate.
+    """One line per (scenario, strategy, solver, budget): means, medians and the success rate.
 
     ``mean_best_cost`` is the paper's Fig. 6 figure: the average over the successful runs of the
     lowest cost found (a run without a feasible posture has no cost).
     """
     out = []
-    for (scenario, strategy, budget), group in _grouped(rows, 'budget_s', float):
+    for (scenario, strategy, solver, budget), group in _grouped(rows, 'budget_s', float):
         ok = [r for r in group if not r['error']]
 
         def col(name: str, rows_: Sequence[dict[str, str]] = ok) -> list[float]:
-            return [_float(r[name]) for r in rows_]
+            return [_float(r.get(name, '')) for r in rows_]
 
-        out.append({
-            'scenario': scenario, 'strategy': strategy, 'budget_s': budget, 'runs': len(ok),
-            'errors': len(group) - len(ok), 'mean_solves': _mean(col('local_solves')),
+        distinct = sum(_finite(col('distinct')))
+        line: dict[str, Any] = {
+            'scenario': scenario, 'strategy': strategy, 'solver': solver, 'budget_s': budget,
+            'runs': len(ok), 'errors': len(group) - len(ok),
+            'mean_solves': _mean(col('local_solves')),
             'success_rate': _mean(col('success')),
             'mean_best_cost': _mean(col('best_cost')),
             'median_best_cost': _median(col('best_cost')),
             'mean_mean_cost': _mean(col('mean_cost')),
             'median_distinct': _median(col('distinct')), 'mean_distinct': _mean(col('distinct')),
+            'median_certified': _median(col('certified')),
             'median_isolated': _median(col('isolated')), 'median_flat': _median(col('flat')),
+            'isolated_share': sum(_finite(col('isolated'))) / distinct if distinct else math.nan,
             'median_feasible': _median(col('feasible')),
+            'mean_hits': _mean(col('mean_hits')), 'max_hits': max(_finite(col('max_hits')),
+                                                                  default=math.nan),
+            'mean_best_torque_cost': _mean(col('best_torque_cost')),
+            'median_best_nominal_distance': _median(col('best_nominal_distance')),
+            'median_best_max_deviation': _median(col('best_max_deviation')),
             'median_time_to_first_s': _median(col('time_to_first_s')),
             'median_maximization_s': _median(col('maximization_s')),
             'median_pairwise_distance': _median(col('pairwise_distance')),
             'median_nominal_distance': _median(col('nominal_distance')),
             'distinct_per_s': _mean(col('distinct')) / budget,
-        })
+            'median_load1': _median(col('load1')),
+        }
+        for name in GROUP_FIELDS:
+            line[f'median_{name}'] = _median(col(name))
+        shares = [parse_arm_solves(r.get('arm_solves', '')) for r in ok] \
+            if strategy == 'auto' else []
+        for arm in ARMS:
+            line[f'share_{arm}'] = _mean(
+                share.get(arm, 0) / total for share in shares
+                if (total := sum(share.values())) > 0) if strategy == 'auto' else math.nan
+        out.append(line)
     return out
 
 
 SPEED_SUMMARY_FIELDS: tuple[str, ...] = (
     'scenario', 'strategy', 'workers', 'repeats', 'solves_per_s', 'feasible_per_s',
     'distinct_per_s', 'time_to_first_s', 'maximization_s', 'solves_scaling',
-    'distinct_scaling')
+    'distinct_scaling', 'load1')
 
 
 def summarize_speed(rows: Sequence[dict[str, str]]) -> list[dict[str, Any]]:
     """Medians per (scenario, strategy, workers), and the rate ratio to one worker."""
-    grouped = _grouped(rows, 'workers', int)
-    groups = dict(grouped)
+    grouped = [((k[0], k[1], k[3]), g) for k, g in _grouped(rows, 'workers', int)]
+    groups_ = dict(grouped)
     out = []
     for (scenario, strategy, workers), group in grouped:
         line: dict[str, Any] = {
             'scenario': scenario, 'strategy': strategy, 'workers': workers,
             'repeats': len(group)}
         for name in ('solves_per_s', 'feasible_per_s', 'distinct_per_s', 'time_to_first_s',
-                     'maximization_s'):
-            line[name] = _median(_float(r[name]) for r in group)
-        one = groups.get((scenario, strategy, 1))
+                     'maximization_s', 'load1'):
+            line[name] = _median(_float(r.get(name, '')) for r in group)
+        one = groups_.get((scenario, strategy, 1))
         for name, rate in (('solves_scaling', 'solves_per_s'),
                            ('distinct_scaling', 'distinct_per_s')):
             base = _median(_float(r[rate]) for r in one) if one else math.nan
@@ -562,84 +728,174 @@ def superiority(a: Sequence[float], b: Sequence[float]) -> float:
     return wins / (len(a_ok) * len(b_ok))
 
 
+def ratio_interval(a: Sequence[float], b: Sequence[float], level: float = 0.9,
+                   resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """A bootstrap interval of mean(a) / mean(b) (runs resampled; NaN values left out)."""
+    a_ok, b_ok = np.array(_finite(a)), np.array(_finite(b))
+    if not a_ok.size or not b_ok.size:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    ratios = rng.choice(a_ok, (resamples, a_ok.size)).mean(axis=1) / \
+        rng.choice(b_ok, (resamples, b_ok.size)).mean(axis=1)
+    tail = (1.0 - level) / 2.0
+    return float(np.quantile(ratios, tail)), float(np.quantile(ratios, 1.0 - tail))
+
+
+# The goal of auto (issue 12): at every budget, mean best cost within 5 % of the best of the
+# paper's three strategies and success at least theirs minus 0.05 (all with the SQP).
+AUTO_COST_TOLERANCE = 0.05
+AUTO_SUCCESS_TOLERANCE = 0.05
+
+
+def auto_goal(summary: Sequence[dict[str, Any]], rows: Sequence[dict[str, str]] = ()
+              ) -> list[dict[str, Any]]:
+    """Per (scenario, budget): auto against the best of the three, and whether it meets it."""
+    best = _best_costs(rows)
+    cells = {(s['scenario'], s['strategy'], s['budget_s']): s for s in summary
+             if s['solver'] == 'sqp'}
+    out = []
+    for scenario, budget in sorted({(s[0], s[2]) for s in cells}):
+        auto = cells.get((scenario, 'auto', budget))
+        three = {k: cells[(scenario, k, budget)] for k in PAPER_STRATEGIES
+                 if (scenario, k, budget) in cells}
+        if auto is None or not three:
+            continue
+        costs = {k: v['mean_best_cost'] for k, v in three.items()
+                 if math.isfinite(v['mean_best_cost'])}
+        leader = min(costs, key=lambda k: costs[k]) if costs else ''
+        top_success = max(v['success_rate'] for v in three.values())
+        ratio = auto['mean_best_cost'] / costs[leader] if leader else math.nan
+        low, high = ratio_interval(best.get((scenario, 'auto', 'sqp', budget), []),
+                                   best.get((scenario, leader, 'sqp', budget), [])) \
+            if leader else (math.nan, math.nan)
+        cost_ok = (not math.isfinite(ratio) and not costs) or \
+            ratio <= 1.0 + AUTO_COST_TOLERANCE
+        success_ok = auto['success_rate'] >= top_success - AUTO_SUCCESS_TOLERANCE
+        out.append({'scenario': scenario, 'budget_s': budget, 'leader': leader or '–',
+                    'leader_cost': costs.get(leader, math.nan),
+                    'auto_cost': auto['mean_best_cost'], 'ratio': ratio, 'ratio_low': low,
+                    'ratio_high': high, 'cost_ok': cost_ok, 'top_success': top_success,
+                    'auto_success': auto['success_rate'], 'success_ok': success_ok,
+                    'shares': tuple(auto[f'share_{arm}'] for arm in ARMS)})
+    return out
+
+
+def _best_costs(rows: Sequence[dict[str, str]]
+                ) -> dict[tuple[str, str, str, float], list[float]]:
+    best: dict[tuple[str, str, str, float], list[float]] = {}
+    for row in rows:
+        if not row['error']:
+            best.setdefault((row['scenario'], row['strategy'], row.get('solver') or 'sqp',
+                             float(row['budget_s'])), []).append(_float(row['best_cost']))
+    return best
+
+
 def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str, Any]],
                     fixed_budget: float | None,
                     rows: Sequence[dict[str, str]] = ()) -> str:
     """The report's tables (markdown); ``rows`` (the runs) add the pairwise cost comparison."""
-    best: dict[tuple[str, str, float], list[float]] = {}
-    for row in rows:
-        if not row['error']:
-            best.setdefault((row['scenario'], row['strategy'], float(row['budget_s'])),
-                            []).append(_float(row['best_cost']))
+    best = _best_costs(rows)
     lines = ['### Cost and success vs budget (paper Fig. 6)', '',
-             '| scenario | strategy | budget s | runs | mean local solves | success | '
+             '| scenario | strategy | solver | budget s | runs | mean local solves | success | '
              'mean best cost | median best cost | median distinct (isolated / flat) |',
-             '|---|---|---|---|---|---|---|---|---|']
+             '|---|---|---|---|---|---|---|---|---|---|']
     for s in summary:
         lines.append(
-            f"| {s['scenario']} | {s['strategy']} | {s['budget_s']:g} | {s['runs']} | "
-            f"{_fmt(s['mean_solves'], 1)} | {_fmt(s['success_rate'])} | "
+            f"| {s['scenario']} | {s['strategy']} | {s['solver']} | {s['budget_s']:g} | "
+            f"{s['runs']} | {_fmt(s['mean_solves'], 1)} | {_fmt(s['success_rate'])} | "
             f"{_fmt(s['mean_best_cost'], 1)} | {_fmt(s['median_best_cost'], 1)} | "
             f"{_fmt(s['median_distinct'], 1)} ({_fmt(s['median_isolated'], 1)} / "
             f"{_fmt(s['median_flat'], 1)}) |")
-    lines += ['', '### Max-σ-Min against the baselines, per budget', '',
-              '| scenario | budget s | lowest mean best cost | mpm / nominal cost | '
-              'mpm / uniform cost | success mpm / nominal / uniform | '
+    cells = {(s['scenario'], s['strategy'], s['solver'], s['budget_s']): s for s in summary}
+    solvers = [v for v in LOCAL_SOLVERS if any(k[2] == v for k in cells)]
+    lines += ['', "### The paper's three strategies per budget, each local solver", '',
+              '| scenario | budget s | solver | lowest mean best cost | mean best cost mpm / '
+              'nominal / uniform | success mpm / nominal / uniform | '
               'mean distinct mpm / nominal / uniform | P(mpm < nominal) | P(mpm < uniform) |',
               '|---|---|---|---|---|---|---|---|---|']
-    cells = {(s['scenario'], s['strategy'], s['budget_s']): s for s in summary}
-    for scenario, budget in sorted({(s['scenario'], s['budget_s']) for s in summary}):
-        here = {k[1]: v for k, v in cells.items() if k[0] == scenario and k[2] == budget}
-        if 'mpm' not in here:
-            continue
-        costs = {k: v['mean_best_cost'] for k, v in here.items()
-                 if math.isfinite(v['mean_best_cost'])}
-        lowest = min(costs, key=lambda k: costs[k]) if costs else '–'
+    for scenario, budget in sorted({(k[0], k[3]) for k in cells}):
+        for solver in solvers:
+            here = {k[1]: v for k, v in cells.items()
+                    if k[0] == scenario and k[2] == solver and k[3] == budget
+                    and k[1] in PAPER_STRATEGIES}
+            if 'mpm' not in here:
+                continue
+            costs = {k: v['mean_best_cost'] for k, v in here.items()
+                     if math.isfinite(v['mean_best_cost'])}
+            lowest = min(costs, key=lambda k: costs[k]) if costs else '–'
 
-        def ratio(other: str, here: dict[str, Any] = here) -> str:
-            if other not in here:
-                return '–'
-            return _fmt(here['mpm']['mean_best_cost'] / here[other]['mean_best_cost'])
+            def triple(name: str, here: dict[str, Any] = here, digits: int = 2) -> str:
+                return ' / '.join(_fmt(here[k][name], digits) if k in here else '–'
+                                  for k in PAPER_STRATEGIES)
 
-        def triple(name: str, here: dict[str, Any] = here, digits: int = 2) -> str:
-            return ' / '.join(_fmt(here[k][name], digits) if k in here else '–'
-                              for k in STRATEGIES)
-
-        beats = [_fmt(superiority(best.get((scenario, 'mpm', budget), []),
-                                  best.get((scenario, other, budget), [])))
-                 for other in ('nominal', 'uniform')]
-        lines.append(f'| {scenario} | {budget:g} | {lowest} | {ratio("nominal")} | '
-                     f'{ratio("uniform")} | {triple("success_rate")} | '
-                     f'{triple("mean_distinct", digits=1)} | {beats[0]} | {beats[1]} |')
+            beats = [_fmt(superiority(best.get((scenario, 'mpm', solver, budget), []),
+                                      best.get((scenario, other, solver, budget), [])))
+                     for other in ('nominal', 'uniform')]
+            lines.append(f'| {scenario} | {budget:g} | {solver} | {lowest} | '
+                         f'{triple("mean_best_cost", digits=1)} | {triple("success_rate")} | '
+                         f'{triple("mean_distinct", digits=1)} | {beats[0]} | {beats[1]} |')
+    goal = auto_goal(summary, rows)
+    if goal:
+        lines += ['', '### auto against the best of the three (goal: cost ≤ 1.05 × the best, '
+                  'success ≥ the best − 0.05)', '',
+                  '| scenario | budget s | lowest of the three | its mean best cost | '
+                  'auto mean best cost | auto / lowest [90 % bootstrap] | cost goal | '
+                  'best success of the three | auto success | success goal | '
+                  'auto starts nominal / mpm / uniform |',
+                  '|---|---|---|---|---|---|---|---|---|---|---|']
+        for g in goal:
+            shares = ' / '.join(_fmt(v) for v in g['shares'])
+            lines.append(
+                f"| {g['scenario']} | {g['budget_s']:g} | {g['leader']} | "
+                f"{_fmt(g['leader_cost'], 1)} | {_fmt(g['auto_cost'], 1)} | "
+                f"{_fmt(g['ratio'])} [{_fmt(g['ratio_low'])}, {_fmt(g['ratio_high'])}] | "
+                f"{'met' if g['cost_ok'] else 'missed'} | {_fmt(g['top_success'])} | "
+                f"{_fmt(g['auto_success'])} | {'met' if g['success_ok'] else 'missed'} | "
+                f'{shares} |')
     if fixed_budget is not None:
         fixed = [s for s in summary if math.isclose(s['budget_s'], fixed_budget)]
-        lines += ['', f'### Counts and diversity at {fixed_budget:g} s', '',
-                  '| scenario | strategy | runs | mean solves | median feasible | '
-                  'median distinct | isolated | flat | distinct / s | '
-                  'pairwise distance rad | distance to nominal rad | first feasible s |',
-                  '|---|---|---|---|---|---|---|---|---|---|---|---|']
+        radii = ' / '.join(f'{r:g}' for r in GROUP_RADII)
+        lines += ['', f'### Counts, diversity and distance to the nominal at {fixed_budget:g} s',
+                  '', '| scenario | strategy | solver | runs | mean solves | median certified | '
+                  'median distinct | mean hits per minimum | max hits | isolated share | '
+                  f'median groups at {radii} rad | distinct / s | pairwise distance rad | '
+                  'distance to nominal rad | best: distance to nominal rad | '
+                  'first certified s |',
+                  '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
         for s in fixed:
+            grouped = ' / '.join(_fmt(s[f'median_{name}'], 1) for name in GROUP_FIELDS)
             lines.append(
-                f"| {s['scenario']} | {s['strategy']} | {s['runs']} | "
-                f"{_fmt(s['mean_solves'], 1)} | {_fmt(s['median_feasible'], 1)} | "
-                f"{_fmt(s['median_distinct'], 1)} | {_fmt(s['median_isolated'], 1)} | "
-                f"{_fmt(s['median_flat'], 1)} | {_fmt(s['distinct_per_s'])} | "
-                f"{_fmt(s['median_pairwise_distance'])} | "
+                f"| {s['scenario']} | {s['strategy']} | {s['solver']} | {s['runs']} | "
+                f"{_fmt(s['mean_solves'], 1)} | {_fmt(s['median_certified'], 1)} | "
+                f"{_fmt(s['median_distinct'], 1)} | {_fmt(s['mean_hits'])} | "
+                f"{_fmt(s['max_hits'], 0)} | {_fmt(s['isolated_share'])} | {grouped} | "
+                f"{_fmt(s['distinct_per_s'])} | {_fmt(s['median_pairwise_distance'])} | "
                 f"{_fmt(s['median_nominal_distance'])} | "
+                f"{_fmt(s['median_best_nominal_distance'])} | "
                 f"{_fmt(s['median_time_to_first_s'])} |")
+    lines += ['', '### The best posture of each run: torques and distance to the nominal', '',
+              '| scenario | strategy | solver | budget s | mean best cost | mean best Σ τ² | '
+              'median distance to nominal rad | median largest joint change rad |',
+              '|---|---|---|---|---|---|---|---|']
+    for s in summary:
+        lines.append(
+            f"| {s['scenario']} | {s['strategy']} | {s['solver']} | {s['budget_s']:g} | "
+            f"{_fmt(s['mean_best_cost'], 1)} | {_fmt(s['mean_best_torque_cost'], 1)} | "
+            f"{_fmt(s['median_best_nominal_distance'])} | "
+            f"{_fmt(s['median_best_max_deviation'])} |")
     if speed:
         lines += ['', '### Speed (medians over the repeats)', '',
                   '| scenario | strategy | workers | repeats | local solves/s | feasible/s | '
-                  'distinct feasible/s | first feasible s | maximization s | '
-                  'solves/s ratio to 1 worker | distinct/s ratio |',
-                  '|---|---|---|---|---|---|---|---|---|---|---|']
+                  'distinct certified/s | first certified s | maximization s | '
+                  'solves/s ratio to 1 worker | distinct/s ratio | load |',
+                  '|---|---|---|---|---|---|---|---|---|---|---|---|']
         for s in speed:
             lines.append(
                 f"| {s['scenario']} | {s['strategy']} | {s['workers']} | {s['repeats']} | "
                 f"{_fmt(s['solves_per_s'], 1)} | {_fmt(s['feasible_per_s'], 1)} | "
                 f"{_fmt(s['distinct_per_s'], 1)} | {_fmt(s['time_to_first_s'])} | "
                 f"{_fmt(s['maximization_s'])} | {_fmt(s['solves_scaling'])} | "
-                f"{_fmt(s['distinct_scaling'])} |")
+                f"{_fmt(s['distinct_scaling'])} | {_fmt(s.get('load1', math.nan), 1)} |")
     return '\n'.join(lines) + '\n'
 
 
@@ -703,7 +959,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--preset', choices=sorted(PRESETS), default='full',
                         help='sweep size (default full; see docs/benchmarks.md)')
     parser.add_argument('--quick', dest='preset', action='store_const', const='quick',
-                        help='same as --preset quick (under 5 minutes on 2 cores)')
+                        help='same as --preset quick (a few minutes on 2 cores)')
     parser.add_argument('--out', type=Path, default=Path('bench_results'),
                         help='results directory (CSV, plots, tables); reused to resume')
     parser.add_argument('--scheduler', metavar='ADDRESS',
@@ -714,6 +970,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help='override the preset, e.g. S1')
     parser.add_argument('--strategies', type=_choices('strategy', STRATEGIES),
                         help='override the preset, e.g. mpm,nominal')
+    parser.add_argument('--solvers', type=_choices('local solver', LOCAL_SOLVERS),
+                        help="override the preset, e.g. sqp (slsqp runs only the paper's three)")
+    parser.add_argument('--nominal-weight', type=float, metavar='W',
+                        help='override the preset: closeness weight, (N·m)² per rad² (0: off)')
     parser.add_argument('--budgets', type=_budgets, help='override the preset, seconds, e.g. 1,4')
     parser.add_argument('--seeds', type=_positive,
                         help='override the preset: this many seeds at every budget')
@@ -746,7 +1006,10 @@ def preset_of(args: argparse.Namespace) -> Preset:
         budgets=budgets, fixed_budget=fixed,
         speed_budget=args.speed_budget if args.speed_budget is not None else base.speed_budget,
         speed_repeats=args.speed_repeats if args.speed_repeats is not None
-        else base.speed_repeats)
+        else base.speed_repeats, solvers=args.solvers or base.solvers,
+        reference_strategies=base.reference_strategies,
+        nominal_weight=args.nominal_weight if args.nominal_weight is not None
+        else base.nominal_weight)
 
 
 @contextlib.contextmanager
@@ -790,14 +1053,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     tasks = [] if args.speed_only else tasks_of(preset)
     try:
         todo = pending_tasks(tasks, out / 'runs.csv')
+        weights = {_float(r['nominal_weight']) for r in read_rows(out / 'runs.csv')}
     except ValueError as exc:
         print(f'mpm-bench: {exc}', file=sys.stderr)
+        return 2
+    if tasks and weights - {preset.nominal_weight}:
+        print(f'mpm-bench: {out / "runs.csv"} has runs with nominal weight '
+              f'{", ".join(f"{w:g}" for w in sorted(weights))}, not {preset.nominal_weight:g}; '
+              'use another --out directory', file=sys.stderr)
         return 2
     meta_path = out / 'meta.json'
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {'sessions': []}
     session = {'argv': list(sys.argv[1:] if argv is None else argv), 'engine': engine,
                'machine': machine(), 'started': _now(), 'tasks': len(tasks),
-               'pending': len(todo), 'preset': preset.__dict__}
+               'pending': len(todo), 'preset': preset.__dict__, 'load_start': load_average()}
     meta['sessions'].append(session)
     meta_path.write_text(json.dumps(meta, indent=2, default=str))
     workers = args.n_workers if not args.scheduler else 0
@@ -807,9 +1076,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.monotonic()
     if todo:
         with dask_client(args.scheduler, args.n_workers) as client:
-            ran = run_sweep(client, tasks, out / 'runs.csv', progress=progress, engine=engine)
+            sweep = run_sweep(client, tasks, out / 'runs.csv', progress=progress, engine=engine)
         session['sweep_s'] = time.monotonic() - t0
-        print(f'mpm-bench: sweep ran {ran} tasks in {session["sweep_s"]:.0f} s')
+        session.update(sweep_tasks=sweep.tasks, sweep_wall_s=sweep.wall_s,
+                       sweep_task_s=sweep.task_s, sweep_workers=sweep.workers,
+                       tasks_per_s=sweep.tasks_per_s, busy_share=sweep.busy_share)
+        print(f'mpm-bench: sweep ran {sweep.tasks} tasks in {session["sweep_s"]:.0f} s on '
+              f'{sweep.workers} Dask workers: {sweep.tasks_per_s:.3f} tasks/s, workers busy '
+              f'{100 * sweep.busy_share:.0f} % of the time in runs')
     t1 = time.monotonic()
     if preset.speed_repeats > 0:
         ran = run_speed(out / 'speed.csv', preset.strategies, preset.speed_budget,
@@ -817,6 +1091,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         session['speed_s'] = time.monotonic() - t1
         print(f'mpm-bench: speed experiment ran {ran} runs in {session["speed_s"]:.0f} s')
     session['finished'] = _now()
+    session['load_end'] = load_average()
     session['total_s'] = time.monotonic() - t0
     meta_path.write_text(json.dumps(meta, indent=2, default=str))
     written = report(out, fixed)
