@@ -328,9 +328,10 @@ MIN_SOLVES_AFTER_MAXIMIZATION = 3.0
 # factor e in cost), and the floor of any arm's spread.
 PRIOR_SPREAD = 1.0
 MIN_SPREAD = 0.05
-# Worth of one expected new distinct minimum, in transformed-cost units: a tie-break only (an
-# improvement of the best cost by 0.1 % is worth as much).
-DISTINCT_VALUE = 1e-3
+# Worth of one expected new distinct minimum, in transformed-cost units: a tie-break (an
+# improvement of the best cost by 0.01 % is worth as much; a horizon of 100 starts makes it
+# at most 0.01, below the expected improvement of any arm that can still improve the best).
+DISTINCT_VALUE = 1e-4
 # The horizon never counts more solves than this (an unbounded budget stays finite).
 MAX_HORIZON_SOLVES = 1e4
 _GRID = 257  # points of the expected-improvement quadrature
