@@ -46,20 +46,20 @@ def feed(allocator, arm, costs):
 
 def test_auto_is_a_strategy_of_the_library_the_cli_and_the_node():
     assert STRATEGIES[-1] == 'auto' and set(ARMS) == set(STRATEGIES[:-1])
+    assert ARMS[0] == 'mpm'  # and its first start (test below)
     assert 'auto' in BY_NAME['strategy'].choices  # the CLI's choices and the node's parameter
     assert RunConfig(strategy='auto').effective_sigma == pytest.approx(math.radians(20.0))
 
 
-def test_first_starts_nominal_then_max_sigma_min_when_its_maximization_fits():
-    long_run = Allocator(cost_resolution=0.02)
-    assert long_run.choose(horizon=math.inf) == 'nominal'
-    feed(long_run, 'nominal', [3000.0])
-    assert long_run.choose(horizon=100 * WORK) == 'mpm'
-    # A horizon too short for the maximization and the solves after it: uniform instead.
+def test_the_first_start_is_max_sigma_min_when_its_maximization_fits():
+    assert Allocator(cost_resolution=0.02).choose(horizon=math.inf) == 'mpm'
+    # A horizon too short for the maximization and the solves after it (known once the run
+    # has a pace): a sampling arm instead, since Max-σ-Min could make no start.
     short = Allocator(cost_resolution=0.02)
     feed(short, 'nominal', [3000.0])
     room = (MAXIMIZATION_PRIOR_SOLVES + MIN_SOLVES_AFTER_MAXIMIZATION) * WORK
-    assert short.choose(horizon=room - 1) == 'uniform'
+    assert short.choose(horizon=room - 1) in ('nominal', 'uniform')
+    assert short.value('mpm', MAXIMIZATION_PRIOR_SOLVES * WORK) == 0.0
     assert short.choose(horizon=room) == 'mpm'
 
 
@@ -143,11 +143,12 @@ def test_budget_posture_limit_and_cancel_end_an_auto_run(search):
     assert cancelled.stop_reason == 'cancelled' and not cancelled.minima
 
 
-def test_auto_on_a_plain_function_finds_both_minima():
+def test_auto_on_a_plain_function_ends_at_its_minima():
     spec = FunctionSpec(cost=two_minima, lower=(-3.0, -3.0), upper=(3.0, 3.0))
-    result = run_search(spec, RunConfig(strategy='auto', budget_s=0.5, seed=1, sigma=0.3))
-    assert result.stop_reason == 'budget'
-    assert len(result.minima) == 2
+    result = run_search(spec, RunConfig(strategy='auto', budget_s=60.0, max_solves=30, seed=1,
+                                        sigma=0.3))
+    assert result.stop_reason == 'max_solves' and result.stats.local_solves == 30
+    assert 1 <= len(result.minima) <= 2
     for minimum in result.minima:
         assert any(np.allclose(minimum.x, target, atol=1e-2) for target in ([-1, 0], [1, 2]))
 

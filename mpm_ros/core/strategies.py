@@ -312,17 +312,17 @@ def _downhill(problem: SearchProblem, x: FloatArray, direction: FloatArray) -> F
 
 # -- auto: which strategy draws the next start ---------------------------------------------
 
-# The order of auto's first starts: nominal sampling first (no maximization to wait for: the
-# soonest certified minimum, and a measure of the pace), then Max-σ-Min (its maximization is a
-# fixed cost whose worth grows with the starts left after it: if it is paid at all, the sooner
-# the better), then uniform sampling.
-ARMS: tuple[str, ...] = ('nominal', 'mpm', 'uniform')
+# auto's arms, in the order of its reports. Max-σ-Min is also its first start: the maximization
+# is a fixed cost whose worth grows with the starts left after it (paid at all, the sooner the
+# better), and it is capped, as in Max-σ-Min itself, at a share of the time left.
+ARMS: tuple[str, ...] = ('mpm', 'nominal', 'uniform')
 # Pseudo-observations that pull an arm's estimates towards the pooled ones (all arms).
 PRIOR_WEIGHT = 1.0
 # The maximization's work before it ran, in mean local solves (measured on WAREC-1: 170–200
 # SQP iterations from the nominal, against 70–100 per minimization).
 MAXIMIZATION_PRIOR_SOLVES = 2.0
-# Max-σ-Min is first tried only if the horizon holds its maximization and this many solves.
+# Max-σ-Min is tried first only if the horizon holds its maximization and this many solves
+# (always at a run's start, before any pace is known).
 MIN_SOLVES_AFTER_MAXIMIZATION = 3.0
 # Spread of transformed costs assumed while fewer than two certified minima are known (1: a
 # factor e in cost), and the floor of any arm's spread.
@@ -369,10 +369,12 @@ class Allocator:
     time. The run loop passes the *horizon*: the work the run can still do (every process, the
     budget's seconds at the pace measured so far in the run, capped by the solves left).
 
-    1. **First starts**, in the order of :data:`ARMS` (nominal, Max-σ-Min, uniform): one
-       start of each arm, except that Max-σ-Min is tried only while the horizon holds its
+    1. **The first start is Max-σ-Min's** (its maximization runs then, at most
+       ``RunConfig.maximization_share`` of the time left), if the horizon holds the
        maximization (estimated at :data:`MAXIMIZATION_PRIOR_SOLVES` mean solves until it ran)
-       plus :data:`MIN_SOLVES_AFTER_MAXIMIZATION` solves.
+       plus :data:`MIN_SOLVES_AFTER_MAXIMIZATION` solves — always, at a run's start, when no
+       pace is known yet. No other arm is forced: an arm not tried yet has the pooled
+       estimates of the arms that were, and the draws below try it when it could pay.
     2. **Then, Thompson sampling on each arm's value.** Each arm a has, from its own finished
        starts, shrunk towards the pooled figures of all arms by :data:`PRIOR_WEIGHT`
        pseudo-observations: the chance p_a that a start ends at a certified minimum (a draw
@@ -417,14 +419,10 @@ class Allocator:
 
         ``rng`` gives the Thompson draws; None uses the estimates themselves (no draw).
         """
-        pooled_work = self._pooled_work()
-        for record in self.arms.values():
-            if record.started == 0:
-                need = pooled_work
-                if record.name == MaxSigmaMin.name and not self.maximized:
-                    need *= MAXIMIZATION_PRIOR_SOLVES + MIN_SOLVES_AFTER_MAXIMIZATION
-                if horizon >= need:
-                    return record.name
+        first = self.arms.get(MaxSigmaMin.name)
+        if first is not None and first.started == 0 and horizon >= self._pooled_work() * (
+                MAXIMIZATION_PRIOR_SOLVES + MIN_SOLVES_AFTER_MAXIMIZATION):
+            return first.name
         values = {name: self.value(name, horizon, rng) for name in self.arms}
         return max(self.arms, key=lambda name: (values[name], -self._mean_work(name)))
 

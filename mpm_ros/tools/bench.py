@@ -841,7 +841,7 @@ def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str,
                   '| scenario | budget s | lowest of the three | its mean best cost | '
                   'auto mean best cost | auto / lowest [90 % bootstrap] | cost goal | '
                   'best success of the three | auto success | success goal | '
-                  'auto starts nominal / mpm / uniform |',
+                  f'auto starts {" / ".join(ARMS)} |',
                   '|---|---|---|---|---|---|---|---|---|---|---|']
         for g in goal:
             shares = ' / '.join(_fmt(v) for v in g['shares'])
