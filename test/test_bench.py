@@ -221,7 +221,10 @@ def test_speed_compares_the_solvers_on_the_same_starts(tmp_path: Path, capsys) -
     runs = json.loads(out.read_text())['runs']
     assert [r['solver'] for r in runs] == ['sqp', 'slsqp'] and {r['seed'] for r in runs} == {0}
     table = capsys.readouterr().out
-    assert '| nominal | sqp |' in table and '| nominal | slsqp |' in table and '1.0× |' in table
+    assert '| nominal | sqp |' in table and '| nominal | slsqp |' in table
+    # The reference's own ratio is 1; a reference that certified nothing in the budget (a
+    # loaded machine) gives no ratio at all rather than a division by zero.
+    assert ('1.0× |' in table) == (runs[1]['certified'] > 0)
     with pytest.raises(SystemExit):
         speed.main(['--solvers', 'sqp,cplex'])
     assert "unknown solver 'cplex'; valid: sqp, slsqp, sqp-osqp" in capsys.readouterr().err
