@@ -16,6 +16,7 @@ from mpm_ros.core.strategies import (
     ARMS,
     MAXIMIZATION_PRIOR_SOLVES,
     MIN_SOLVES_AFTER_MAXIMIZATION,
+    PRIOR_SOLVE_S,
     STRATEGIES,
     Allocator,
 )
@@ -61,6 +62,16 @@ def test_the_first_start_is_max_sigma_min_when_its_maximization_fits():
     assert short.choose(horizon=room - 1) in ('nominal', 'uniform')
     assert short.value('mpm', MAXIMIZATION_PRIOR_SOLVES * WORK) == 0.0
     assert short.choose(horizon=room) == 'mpm'
+
+
+def test_before_the_first_solve_the_horizon_is_the_budget_at_the_prior_pace():
+    # The run loop's horizon before anything has finished: seconds left / PRIOR_SOLVE_S, in
+    # solves of the pooled mean work (1 iteration before any). A 0.25-s run has no room for
+    # the maximization and a solve after it, so it starts sampling; 0.5 s has.
+    fresh = Allocator(cost_resolution=0.02)
+    assert fresh.mean_work() == 1.0
+    assert fresh.choose(horizon=0.25 / PRIOR_SOLVE_S) in ('nominal', 'uniform')
+    assert fresh.choose(horizon=0.5 / PRIOR_SOLVE_S) == 'mpm'
 
 
 def test_the_arm_with_the_cheaper_minima_gets_the_starts():

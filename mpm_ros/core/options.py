@@ -128,8 +128,8 @@ OPTIONS: tuple[Option, ...] = (
     Option('max_solves', '--max-solves', int, _RUN.max_solves,
            'stop after this many local solves (reproducible with --seed)', node=False),
     Option('sigma_deg', '--sigma-deg', float, None, 'perturbation standard deviation', unit='deg',
-           unset=0.0, unset_means='the strategy default (5 for mpm, 20 for nominal)', low=0.0,
-           high=90.0),
+           unset=0.0, low=0.0, high=90.0,
+           unset_means='the strategy default (5 for mpm, 20 for nominal; auto: each arm its own)'),
     Option('seed', '--seed', int, _RUN.seed, 'seed of the start sequence', unset=-1,
            unset_means='a fresh one per run', low=-1, high=2 ** 31 - 1),
     # A terminal run has the machine to itself; the node shares it.

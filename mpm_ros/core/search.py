@@ -41,6 +41,7 @@ from mpm_ros.core.sqp import SqpResult, SqpSettings
 from mpm_ros.core.strategies import (
     AUTO,
     LOCAL_SOLVERS,
+    PRIOR_SOLVE_S,
     STRATEGIES,
     Allocator,
     LocalSolve,
@@ -567,12 +568,18 @@ class _Auto:
             self.allocator.dropped(self.arm_of[index])
 
     def horizon(self) -> float:
-        """SQP iterations the run can still do: every process, budget and solve limit."""
+        """SQP iterations the run can still do: every process, budget and solve limit.
+
+        At the pace measured so far in the run; before anything has finished, at
+        :data:`~mpm_ros.core.strategies.PRIOR_SOLVE_S` per solve of the pooled mean work.
+        """
         processes = 1 + (sum(1 for p in self.run_.pool.processes[:self.workers - 1]
                              if p.is_alive()) if self.run_.pool is not None else 0)
         remaining_s = max(0.0, self.deadline - time.monotonic())
-        by_time = remaining_s * processes * self.work / self.seconds \
-            if self.work > 0 and self.seconds > 0 else math.inf
+        if self.work > 0 and self.seconds > 0:
+            by_time = remaining_s * processes * self.work / self.seconds
+        else:
+            by_time = remaining_s * processes / PRIOR_SOLVE_S * self.allocator.mean_work()
         by_solves = math.inf
         if self.config.max_solves is not None:
             by_solves = (self.config.max_solves - self.next_index) * \

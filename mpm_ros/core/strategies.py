@@ -318,12 +318,18 @@ def _downhill(problem: SearchProblem, x: FloatArray, direction: FloatArray) -> F
 ARMS: tuple[str, ...] = ('mpm', 'nominal', 'uniform')
 # Pseudo-observations that pull an arm's estimates towards the pooled ones (all arms).
 PRIOR_WEIGHT = 1.0
-# The maximization's work before it ran, in mean local solves (measured on WAREC-1: 170–200
-# SQP iterations from the nominal, against 70–100 per minimization).
-MAXIMIZATION_PRIOR_SOLVES = 2.0
+# The maximization's work before it ran, in mean local solves (measured in the sweep on
+# WAREC-1: the maximization took a median 0.17 s in S1 and 0.31 s in S2, a local solve
+# 0.16-0.23 s).
+MAXIMIZATION_PRIOR_SOLVES = 1.5
 # Max-σ-Min is tried first only if the horizon holds its maximization and this many solves
-# (always at a run's start, before any pace is known).
-MIN_SOLVES_AFTER_MAXIMIZATION = 3.0
+# (one certifies: Max-σ-Min's minima were the cheapest of the three from the first one on).
+MIN_SOLVES_AFTER_MAXIMIZATION = 1.0
+# Seconds per local solve assumed before the run's first solve has set the pace (the run
+# loop's horizon; measured on WAREC-1: 0.10 s on an idle core, 0.16-0.23 s in the sweep).
+# With it a 0.25-s run starts with a sampling arm, whose first minimum comes in 0.13-0.25 s,
+# rather than a maximization that would leave no time to certify anything.
+PRIOR_SOLVE_S = 0.15
 # Spread of transformed costs assumed while fewer than two certified minima are known (1: a
 # factor e in cost), and the floor of any arm's spread.
 PRIOR_SPREAD = 1.0
@@ -372,9 +378,10 @@ class Allocator:
     1. **The first start is Max-σ-Min's** (its maximization runs then, at most
        ``RunConfig.maximization_share`` of the time left), if the horizon holds the
        maximization (estimated at :data:`MAXIMIZATION_PRIOR_SOLVES` mean solves until it ran)
-       plus :data:`MIN_SOLVES_AFTER_MAXIMIZATION` solves — always, at a run's start, when no
-       pace is known yet. No other arm is forced: an arm not tried yet has the pooled
-       estimates of the arms that were, and the draws below try it when it could pay.
+       plus :data:`MIN_SOLVES_AFTER_MAXIMIZATION` solves (before the first solve, the run
+       loop counts the horizon at :data:`PRIOR_SOLVE_S` per solve). No other arm is forced:
+       an arm not tried yet has the pooled estimates of the arms that were, and the draws
+       below try it when it could pay.
     2. **Then, Thompson sampling on each arm's value.** Each arm a has, from its own finished
        starts, shrunk towards the pooled figures of all arms by :data:`PRIOR_WEIGHT`
        pseudo-observations: the chance p_a that a start ends at a certified minimum (a draw
@@ -513,7 +520,7 @@ def _expected_improvement(best: float, mean: float, spread: float, chance: float
     improved = 1.0 - (1.0 - chance * below) ** starts
     return float(np.trapezoid(improved, grid))
 
-__all__ = ['ARMS', 'AUTO', 'LOCAL_SOLVERS', 'PAPER_STRATEGIES', 'STRATEGIES', 'Allocator',
-           'ArmRecord', 'LocalSolve', 'LocalSolver', 'MaxSigmaMin', 'NominalSampling',
-           'SearchProblem', 'Starts', 'Strategy', 'UniformSampling', 'local_solve',
-           'local_solver', 'strategy_named']
+__all__ = ['ARMS', 'AUTO', 'LOCAL_SOLVERS', 'PAPER_STRATEGIES', 'PRIOR_SOLVE_S', 'STRATEGIES',
+           'Allocator', 'ArmRecord', 'LocalSolve', 'LocalSolver', 'MaxSigmaMin',
+           'NominalSampling', 'SearchProblem', 'Starts', 'Strategy', 'UniformSampling',
+           'local_solve', 'local_solver', 'strategy_named']
