@@ -103,8 +103,8 @@ class Preset:
     nominal_weight: float = 0.0
 
 
-# The closeness weight of the 'closeness' preset: the cheapest posture of every strategy stayed
-# within 1 rad (joint-space distance) of the nominal in a calibration on S1 (docs/benchmarks.md).
+# The closeness weight of the 'closeness' preset: in its sweep on S1 every strategy's cheapest
+# posture at 20 s lay 0.64 rad (joint-space distance) from the nominal (docs/benchmarks.md).
 CLOSENESS_WEIGHT = 1000.0
 # Budgets: a certified local solve of WAREC-1 takes about 0.2–0.5 s on one core and the
 # maximization 0.3–2 s, so 0.25 s barely fits one solve and 20 s holds 40–100.

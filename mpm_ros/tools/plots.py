@@ -140,7 +140,7 @@ def diversity(summary: Sequence[dict[str, Any]], fixed_budget: float, path: Path
         ax.set_title(title)
         ax.grid(True, axis='y', alpha=0.3)
     axes[0].legend(fontsize=6, loc='upper center', bbox_to_anchor=(0.5, -0.12), ncol=2)
-    axes[1].legend(fontsize=6)
+    axes[1].legend(fontsize=6, loc='upper center', bbox_to_anchor=(0.5, -0.12), ncol=2)
     fig.suptitle(f'medians over the runs at {fixed_budget:g} s (pale: minima on flat valleys)')
     fig.tight_layout()
     fig.savefig(path, dpi=90)
