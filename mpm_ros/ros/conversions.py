@@ -748,6 +748,7 @@ def run_summary(result: RunResult, postures: Sequence[Posture], nominal: Posture
         'dropped': stats.dropped,
         'worker_failures': stats.worker_failures,
         'workers': stats.workers,
+        'arm_solves': dict(stats.arm_solves),
         'obstacles': list(obstacle_names),
         'nominal_overrides': nominal_overrides,
         'warnings': list(result.warnings),
