@@ -12,6 +12,7 @@ import tempfile
 
 import pytest
 
+from mpm_ros.core.search import Search
 from mpm_ros.ros.clients import private_domain
 
 _reservation = ExitStack()
@@ -31,3 +32,11 @@ def pytest_configure(config: pytest.Config) -> None:
 def pytest_unconfigure(config: pytest.Config) -> None:
     """Release the domain."""
     _reservation.close()
+
+
+@pytest.fixture(scope='module')
+def search():
+    """One search (and its worker pool) per test module, closed after it."""
+    instance = Search()
+    yield instance
+    instance.close()

@@ -6,12 +6,13 @@ import threading
 
 import numpy as np
 import pytest
+from test_strategies import paper_counterexample  # minima at (-1, 0) and (1, 2)
 
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.options import BY_NAME
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import RunConfig, Search, run_search
+from mpm_ros.core.search import RunConfig, run_search
 from mpm_ros.core.strategies import (
     ARMS,
     MAXIMIZATION_PRIOR_SOLVES,
@@ -24,18 +25,6 @@ from mpm_ros.tools.cli import run
 
 SPEC = PostureSpec(str(default_config_path()))
 WORK = 80  # SQP iterations of a made-up start
-
-
-def two_minima(x):
-    """The paper's counterexample: minima at (-1, 0) and (1, 2), no other critical point."""
-    return float((x[0] ** 2 - 1) ** 2 + (x[0] ** 2 * x[1] - x[0] - 1) ** 2)
-
-
-@pytest.fixture(scope='module')
-def search():
-    instance = Search()
-    yield instance
-    instance.close()
 
 
 def feed(allocator, arm, costs):
@@ -155,7 +144,7 @@ def test_budget_posture_limit_and_cancel_end_an_auto_run(search):
 
 
 def test_auto_on_a_plain_function_ends_at_its_minima():
-    spec = FunctionSpec(cost=two_minima, lower=(-3.0, -3.0), upper=(3.0, 3.0))
+    spec = FunctionSpec(cost=paper_counterexample, lower=(-3.0, -3.0), upper=(3.0, 3.0))
     result = run_search(spec, RunConfig(strategy='auto', budget_s=60.0, max_solves=30, seed=1,
                                         sigma=0.3))
     assert result.stop_reason == 'max_solves' and result.stats.local_solves == 30

@@ -10,7 +10,7 @@ from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.minima import MinimaSet, Minimum
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import RunConfig, Search, Tally, run_search
+from mpm_ros.core.search import RunConfig, Tally, run_search
 from mpm_ros.core.strategies import (
     STRATEGIES,
     LocalSolve,
@@ -26,13 +26,6 @@ SPEC = PostureSpec(str(default_config_path()))
 def paper_counterexample(x):
     """Two minima and no other critical point (the paper's note on its assumption)."""
     return float((x[0] ** 2 - 1) ** 2 + (x[0] ** 2 * x[1] - x[0] - 1) ** 2)
-
-
-@pytest.fixture(scope='module')
-def search():
-    instance = Search()
-    yield instance
-    instance.close()
 
 
 @pytest.mark.parametrize('strategy', ['mpm', 'nominal', 'uniform'])

@@ -436,13 +436,18 @@ class PostureSuggester(Node):
             # One site, throttled: a hostile publisher must not flood the log.
             self.get_logger().warning(text, throttle_duration_sec=1.0)
 
+    def _loaded_robot(self, what: str) -> RobotModel:
+        """The robot model, or a refusal of ``what`` while there is none."""
+        robot = self._robot
+        if robot is None:
+            raise InvalidInputError(
+                f'{what} ignored: no robot model yet (waiting for robot_description)')
+        return robot
+
     def _on_joint_state(self, data: bytes) -> None:
         def work() -> list[str]:
             msg = deserialize_bounded(data, JointState, MAX_JOINT_STATE_BYTES, 'JointState')
-            robot = self._robot
-            if robot is None:
-                raise InvalidInputError(
-                    'JointState ignored: no robot model yet (waiting for robot_description)')
+            robot = self._loaded_robot('JointState')
             values, warnings = nominal_from_joint_state(msg, robot.joint_names, robot.lower,
                                                         robot.upper)
             with self._state_lock:
@@ -453,10 +458,7 @@ class PostureSuggester(Node):
     def _on_explore_from(self, data: bytes) -> None:
         def work() -> list[str]:
             msg = deserialize_bounded(data, JointState, MAX_JOINT_STATE_BYTES, 'explore_from')
-            robot = self._robot
-            if robot is None:
-                raise InvalidInputError(
-                    'explore_from ignored: no robot model yet (waiting for robot_description)')
+            robot = self._loaded_robot('explore_from')
             values, warnings = explore_from_joint_state(msg, robot.joint_names, robot.lower,
                                                         robot.upper)
             order = {name: i for i, name in enumerate(robot.joint_names)}
