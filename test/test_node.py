@@ -576,7 +576,10 @@ def test_suggestion_count_and_band_are_parameters(ros):
     assert all(r.successful for r in ros.client.set_parameters(suggestions=2))
     response, doc = ros.client.suggest()
     assert response.success, doc
-    assert len(doc['suggestions']) == min(2, doc['postures'])
+    # k, or every posture inside the cost band when fewer are (the rule in core/selection.py).
+    limit = doc['suggestion_rule']['cost_limit']
+    in_band = sum(cost <= limit + 1e-3 for cost in doc['costs'])
+    assert in_band >= 1 and len(doc['suggestions']) == min(2, in_band)
     assert len(ros.client.suggestions_of(ros.client.summary_of_run(doc['run'])).points) == \
         len(doc['suggestions'])
     assert all(r.successful for r in ros.client.set_parameters(suggestions=50,
