@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 from test_strategies import paper_counterexample  # minima at (-1, 0) and (1, 2)
 
+from mpm_ros.core.allocator import (
+    ARMS,
+    MAXIMIZATION_PRIOR_SOLVES,
+    MIN_SOLVES_AFTER_MAXIMIZATION,
+    PRIOR_SOLVE_S,
+    Allocator,
+)
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.options import BY_NAME
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, run_search
-from mpm_ros.core.strategies import (
-    ARMS,
-    MAXIMIZATION_PRIOR_SOLVES,
-    MIN_SOLVES_AFTER_MAXIMIZATION,
-    PRIOR_SOLVE_S,
-    STRATEGIES,
-    Allocator,
-)
+from mpm_ros.core.strategies import STRATEGIES
 from mpm_ros.tools.cli import run
 
 SPEC = PostureSpec(str(default_config_path()))

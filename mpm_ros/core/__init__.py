@@ -3,8 +3,8 @@
 Nothing here imports :mod:`mpm_ros.ros`, :mod:`mpm_ros.viz` or :mod:`mpm_ros.tools`. The layers
 inside: ``errors`` and ``types``; the robot (``robot``, ``obstacles``, ``kinematics``,
 ``shapes``); the problem (``terms/`` stacked by ``problem``; ``generic`` for any function); the
-local solver (``sqp``); the search (``strategies``, ``minima``, ``search``, ``workers``); and
-``options``, the user-facing options of the CLI and the node.
+local solver (``sqp``); the search (``strategies``, ``allocator``, ``minima``, ``search``,
+``workers``); and ``options``, the user-facing options of the CLI and the node.
 """
 
 from mpm_ros.core.certificate import Certificate, certify

@@ -11,7 +11,7 @@ by why they were not.
 The calling process solves start indices 0, W, 2W, ... while the ``W − 1`` worker processes of
 a :class:`~mpm_ros.core.workers.WorkerPool` solve the others and report back.
 
-``auto`` (:class:`~mpm_ros.core.strategies.Allocator`) chooses each start's strategy from what
+``auto`` (:class:`~mpm_ros.core.allocator.Allocator`) chooses each start's strategy from what
 has come back, so its loop hands out one start at a time: to itself, and to each worker
 (:data:`AUTO_QUEUED` queued at most, so that no worker waits while this process solves).
 Max-σ-Min's maximization runs in this process when its arm is first chosen. Reproducible: with
@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from mpm_ros.core.allocator import PRIOR_SOLVE_S, Allocator
 from mpm_ros.core.certificate import Certificate
 from mpm_ros.core.errors import ConfigError, InvalidInputError, choices_message
 from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
@@ -41,9 +42,7 @@ from mpm_ros.core.sqp import SqpResult, SqpSettings
 from mpm_ros.core.strategies import (
     AUTO,
     LOCAL_SOLVERS,
-    PRIOR_SOLVE_S,
     STRATEGIES,
-    Allocator,
     LocalSolve,
     LocalSolver,
     MaxSigmaMin,
@@ -78,7 +77,7 @@ class RunConfig:
 
     Attributes:
         strategy: 'mpm', 'nominal', 'uniform' or 'auto' (each start from one of the three,
-            chosen by what they have yielded so far: :class:`~mpm_ros.core.strategies.Allocator`).
+            chosen by what they have yielded so far: :class:`~mpm_ros.core.allocator.Allocator`).
         budget_s: wall-clock budget of the whole run (maximization included), seconds.
         max_postures: stop once this many distinct feasible minima are found (None: no cap).
         sigma: perturbation standard deviation in compared-coordinate units (radians); None
@@ -178,7 +177,7 @@ class RunStats:
         worker_failures: worker processes that died.
         workers: processes that solved.
         arm_solves: auto only: starts handed out per arm, (name, count) in
-            :data:`~mpm_ros.core.strategies.ARMS` order (empty for the other strategies).
+            :data:`~mpm_ros.core.allocator.ARMS` order (empty for the other strategies).
 
     """
 
@@ -571,7 +570,7 @@ class _Auto:
         """SQP iterations the run can still do: every process, budget and solve limit.
 
         At the pace measured so far in the run; before anything has finished, at
-        :data:`~mpm_ros.core.strategies.PRIOR_SOLVE_S` per solve of the pooled mean work.
+        :data:`~mpm_ros.core.allocator.PRIOR_SOLVE_S` per solve of the pooled mean work.
         """
         processes = 1 + (sum(1 for p in self.run_.pool.processes[:self.workers - 1]
                              if p.is_alive()) if self.run_.pool is not None else 0)

@@ -40,11 +40,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from mpm_ros.core.allocator import ARMS
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, RunResult, Search
-from mpm_ros.core.strategies import ARMS, LOCAL_SOLVERS, PAPER_STRATEGIES, STRATEGIES
+from mpm_ros.core.strategies import LOCAL_SOLVERS, PAPER_STRATEGIES, STRATEGIES
 
 SCENARIOS: tuple[str, ...] = ('S1', 'S2')
 # In front of the hanging left arm (x = 0, y = 0.40, z 0.6..1.6) at elbow height, 5 cm clear

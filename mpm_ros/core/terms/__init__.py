@@ -1,6 +1,8 @@
 """The terms of the posture problem, one per module, each evaluated at an explicit Kinematics.
 
-* :mod:`~mpm_ros.core.terms.static_torque`: the cost Σ τ² (contact or gravity mode);
+* :mod:`~mpm_ros.core.terms.static_torque`: the cost Σ τ² (contact, unconstrained-wrench or
+  gravity mode; the contact mode's feet wrenches by a small QP);
+* :mod:`~mpm_ros.core.terms.nominal`: the optional closeness term w · Σ (q_i − q_nom,i)²;
 * :mod:`~mpm_ros.core.terms.feet`: the feet's 6D pose equalities;
 * :mod:`~mpm_ros.core.terms.support_polygon`: the COM ground projection inside the support
   polygon, as rows <= 0;
