@@ -7,7 +7,7 @@ import pytest
 
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.generic import FunctionSpec
-from mpm_ros.core.qp import DaqpSolver, OsqpSolver, QpProblem, elastic
+from mpm_ros.core.qp import DaqpSolver, OsqpSolver, QpLayout, QpProblem, elastic
 from mpm_ros.core.sqp import (
     Evaluation,
     Linearization,
@@ -217,10 +217,33 @@ def test_damped_bfgs_stays_positive_definite_and_skips_kinks():
 @pytest.mark.parametrize('bad', [dict(max_iterations=0), dict(kkt_tolerance=0.0),
                                  dict(max_step=-1.0), dict(armijo=0.7), dict(backtrack=1.0),
                                  dict(hessian='newton'), dict(qp_solver='gurobi'),
-                                 dict(refine='sometimes')])
+                                 dict(refine='sometimes'), dict(box_growth=0.5),
+                                 dict(box_full_fraction=1.5), dict(penalty_margin=math.nan),
+                                 dict(penalty_memory=1.0), dict(infeasible_penalty_growth=0.9),
+                                 dict(penalty_descent=0.0), dict(elastic_penalty_factor=0.1),
+                                 dict(elastic_penalty_cut=1.0)])
 def test_bad_settings_are_refused(bad):
     with pytest.raises(ConfigError):
         SqpSettings(**bad)
+
+
+def test_a_bad_step_control_factor_is_refused_with_its_range():
+    with pytest.raises(ConfigError, match=r'elastic_penalty_cut must be in \(0, 1\), got 1.0'):
+        SqpSettings(elastic_penalty_cut=1.0)
+
+
+@pytest.mark.parametrize('bounds_first', [False, True])
+def test_the_qp_layout_tiles_the_constraints_and_the_elastic_variables(bounds_first):
+    layout = QpLayout.of(random_qp(0, n=5, m_eq=2, m_in=3), bounds_first)
+    # DAQP's order: bounds, equalities, inequalities; OSQP's: equalities, inequalities, bounds.
+    expected = {'bounds': (0, 5), 'eq': (5, 7), 'ineq': (7, 10)} if bounds_first else \
+        {'eq': (0, 2), 'ineq': (2, 5), 'bounds': (5, 10)}
+    assert {name: (getattr(layout, name).start, getattr(layout, name).stop)
+            for name in expected} == expected
+    assert layout.size == 10
+    elastic_blocks = [layout.variables, layout.eq_surplus, layout.eq_deficit, layout.ineq_slack]
+    assert [(b.start, b.stop) for b in elastic_blocks] == [(0, 5), (5, 7), (7, 9), (9, 12)]
+    assert (layout.slacks.start, layout.slacks.stop) == (5, 12) == (5, layout.elastic_dim)
 
 
 def test_unknown_sense_is_refused_with_the_choices():

@@ -10,9 +10,11 @@ with P positive definite. A solution carries the multipliers of the stationarity
     P d + c + A_eqᵀ ν + A_inᵀ μ + w = 0,   μ >= 0,   w_i >= 0 at an upper bound, <= 0 at a lower,
 
 in that sign convention whichever backend solved it, so the SQP reads KKT residuals the same
-way. :func:`elastic` turns a QP whose constraints may be inconsistent into one that always has a
-solution: each row gets non-negative slacks priced at ``penalty`` per unit (the ℓ1 elastic mode
-of Sℓ1QP); its multipliers are then bounded by the penalty.
+way. :class:`QpLayout` names, once for both backends and the elastic form, where each block
+of rows, bounds and variables sits. :func:`elastic` turns a QP whose constraints may be
+inconsistent into one that always has a solution: each row gets non-negative slacks priced at
+``penalty`` per unit (the ℓ1 elastic mode of Sℓ1QP); its multipliers are then bounded by the
+penalty.
 
 DAQP (dual active set, exact to machine precision on these small dense problems, ~30 µs for
 34 variables and 40 rows) is the default; OSQP (ADMM) stays available with tight tolerances and
@@ -36,7 +38,7 @@ from mpm_ros.core.types import FloatArray
 
 QpStatus = Literal['solved', 'infeasible', 'failed']
 QpSolverName = Literal['daqp', 'osqp']
-QP_SOLVERS: tuple[str, ...] = ('daqp', 'osqp')
+QP_SOLVERS: tuple[QpSolverName, ...] = ('daqp', 'osqp')
 INFINITY = 1e30  # DAQP's and OSQP's "no bound"
 DAQP_EQUALITY = 5  # DAQP's constraint-type flag of an equality row
 ELASTIC_REGULARIZATION = 1e-4  # curvature on the slacks: keeps DAQP's P well conditioned
@@ -68,6 +70,109 @@ class QpProblem:
 
 
 @dataclass(frozen=True)
+class QpLayout:
+    """Where each block of one QP sits, declared once for both backends and the elastic form.
+
+    A backend stacks the constraints, simple bounds included, into one vector of ``size``
+    entries: [equality rows | inequality rows | bounds] (OSQP's l <= A z <= u), or with the
+    bounds first (DAQP). ``eq``, ``ineq`` and ``bounds`` index that vector (and the
+    backend's multipliers). ``variables`` and the slack blocks index the variables
+    z = [d | s⁺ | s⁻ | t] of the QP's ℓ1 elastic form (:func:`elastic`).
+    """
+
+    n: int
+    n_eq: int
+    n_in: int
+    bounds_first: bool = False
+
+    @classmethod
+    def of(cls, qp: QpProblem, bounds_first: bool = False) -> QpLayout:
+        """The layout of ``qp``'s data."""
+        return cls(qp.dim, int(qp.b_eq.size), int(qp.b_in.size), bounds_first)
+
+    @property
+    def n_rows(self) -> int:
+        """Number of constraint rows (equalities and inequalities)."""
+        return self.n_eq + self.n_in
+
+    @property
+    def size(self) -> int:
+        """Length of the stacked constraint vector (rows and bounds)."""
+        return self.n_rows + self.n
+
+    @property
+    def rows(self) -> slice:
+        """The equality and inequality rows, in that order."""
+        start = self.n if self.bounds_first else 0
+        return slice(start, start + self.n_rows)
+
+    @property
+    def eq(self) -> slice:
+        """The equality rows."""
+        start = self.rows.start
+        return slice(start, start + self.n_eq)
+
+    @property
+    def ineq(self) -> slice:
+        """The inequality rows."""
+        return slice(self.eq.stop, self.rows.stop)
+
+    @property
+    def bounds(self) -> slice:
+        """The simple bounds lower <= d <= upper."""
+        start = 0 if self.bounds_first else self.n_rows
+        return slice(start, start + self.n)
+
+    def stack(self, bounds: FloatArray | float, eq: FloatArray | float,
+              ineq: FloatArray | float) -> FloatArray:
+        """One value per bound and row, each block where this layout puts it (or one for all)."""
+        out = np.empty(self.size)
+        out[self.bounds], out[self.eq], out[self.ineq] = bounds, eq, ineq
+        return out
+
+    def matrix(self, qp: QpProblem) -> FloatArray:
+        """The constraint matrix of ``qp`` in this layout: its rows, and I for the bounds."""
+        A = np.zeros((self.size, self.n))
+        A[self.eq], A[self.ineq], A[self.bounds] = qp.A_eq, qp.A_in, np.eye(self.n)
+        return A
+
+    @property
+    def n_slack(self) -> int:
+        """Number of slacks of the elastic form: s⁺ and s⁻ per equality, t per inequality."""
+        return 2 * self.n_eq + self.n_in
+
+    @property
+    def elastic_dim(self) -> int:
+        """Number of variables of the elastic form."""
+        return self.n + self.n_slack
+
+    @property
+    def variables(self) -> slice:
+        """The original variables d."""
+        return slice(0, self.n)
+
+    @property
+    def slacks(self) -> slice:
+        """All the slacks [s⁺ | s⁻ | t] of the elastic form."""
+        return slice(self.n, self.elastic_dim)
+
+    @property
+    def eq_surplus(self) -> slice:
+        """The surpluses s⁺: how far each equality's A_eq d exceeds b_eq."""
+        return slice(self.n, self.n + self.n_eq)
+
+    @property
+    def eq_deficit(self) -> slice:
+        """The deficits s⁻: how far each equality's A_eq d falls short of b_eq."""
+        return slice(self.eq_surplus.stop, self.eq_surplus.stop + self.n_eq)
+
+    @property
+    def ineq_slack(self) -> slice:
+        """The slacks t: how far each inequality's A_in d exceeds b_in."""
+        return slice(self.eq_deficit.stop, self.elastic_dim)
+
+
+@dataclass(frozen=True)
 class QpSolution:
     """A QP's solution and multipliers (signs as in the module docstring)."""
 
@@ -85,9 +190,9 @@ class QpSolution:
 
 
 def _failed(qp: QpProblem, status: QpStatus) -> QpSolution:
-    zeros = np.zeros
-    return QpSolution(status, zeros(qp.dim), zeros(qp.b_eq.size), zeros(qp.b_in.size),
-                      zeros(qp.dim))
+    layout, zeros = QpLayout.of(qp), np.zeros
+    return QpSolution(status, zeros(layout.n), zeros(layout.n_eq), zeros(layout.n_in),
+                      zeros(layout.n))
 
 
 def _finite_data(qp: QpProblem) -> bool:
@@ -111,14 +216,13 @@ class DaqpSolver:
         """Solve with simple bounds handled natively and equalities flagged as such."""
         if not _finite_data(qp):
             return _failed(qp, 'failed')
-        n, m_eq, m_in = qp.dim, qp.b_eq.size, qp.b_in.size
-        A = np.vstack([qp.A_eq, qp.A_in]) if m_eq + m_in else np.zeros((0, n))
-        upper = np.concatenate([np.minimum(qp.upper, INFINITY), qp.b_eq,
-                                np.minimum(qp.b_in, INFINITY)])
-        lower = np.concatenate([np.maximum(qp.lower, -INFINITY), qp.b_eq,
-                                np.full(m_in, -INFINITY)])
-        sense = np.zeros(n + m_eq + m_in, dtype=np.int32)
-        sense[n:n + m_eq] = DAQP_EQUALITY
+        layout = QpLayout.of(qp, bounds_first=True)  # DAQP's order: bounds, then A's rows
+        A = layout.matrix(qp)[layout.rows]
+        upper = layout.stack(np.minimum(qp.upper, INFINITY), qp.b_eq,
+                             np.minimum(qp.b_in, INFINITY))
+        lower = layout.stack(np.maximum(qp.lower, -INFINITY), qp.b_eq, -INFINITY)
+        sense = np.zeros(layout.size, dtype=np.int32)
+        sense[layout.eq] = DAQP_EQUALITY
         x, _, exitflag, info = daqp.solve(np.ascontiguousarray(qp.P), qp.c, A, upper, lower,
                                           sense)
         if exitflag == -1:
@@ -126,8 +230,8 @@ class DaqpSolver:
         if exitflag != 1 or not np.all(np.isfinite(x)):
             return _failed(qp, 'failed')
         lam = np.asarray(info['lam'], dtype=float)
-        return QpSolution('solved', np.asarray(x, dtype=float), lam[n:n + m_eq].copy(),
-                          np.maximum(lam[n + m_eq:], 0.0), lam[:n].copy(),
+        return QpSolution('solved', np.asarray(x, dtype=float), lam[layout.eq].copy(),
+                          np.maximum(lam[layout.ineq], 0.0), lam[layout.bounds].copy(),
                           int(info.get('iterations', 0)))
 
 
@@ -138,12 +242,11 @@ class OsqpSolver:
         """Stack rows and bounds into OSQP's l <= A z <= u and map its multipliers back."""
         if not _finite_data(qp):
             return _failed(qp, 'failed')
-        n, m_eq, m_in = qp.dim, qp.b_eq.size, qp.b_in.size
-        A = sparse.csc_matrix(np.vstack([qp.A_eq, qp.A_in, np.eye(n)]))
-        lower = np.concatenate([qp.b_eq, np.full(m_in, -INFINITY),
-                                np.maximum(qp.lower, -INFINITY)])
-        upper = np.concatenate([qp.b_eq, np.minimum(qp.b_in, INFINITY),
-                                np.minimum(qp.upper, INFINITY)])
+        layout = QpLayout.of(qp)  # OSQP's order: A's rows, then the bounds as rows of I
+        A = sparse.csc_matrix(layout.matrix(qp))
+        lower = layout.stack(np.maximum(qp.lower, -INFINITY), qp.b_eq, -INFINITY)
+        upper = layout.stack(np.minimum(qp.upper, INFINITY), qp.b_eq,
+                             np.minimum(qp.b_in, INFINITY))
         solver = osqp.OSQP()
         solver.setup(P=sparse.csc_matrix(np.triu(qp.P)), q=qp.c, A=A, l=lower, u=upper,
                      verbose=False, eps_abs=OSQP_TOLERANCE, eps_rel=OSQP_TOLERANCE,
@@ -161,8 +264,8 @@ class OsqpSolver:
                 not np.all(np.isfinite(result.x)):
             return _failed(qp, 'failed')
         y = np.asarray(result.y, dtype=float)
-        return QpSolution('solved', np.asarray(result.x, dtype=float), y[:m_eq].copy(),
-                          np.maximum(y[m_eq:m_eq + m_in], 0.0), y[m_eq + m_in:].copy(),
+        return QpSolution('solved', np.asarray(result.x, dtype=float), y[layout.eq].copy(),
+                          np.maximum(y[layout.ineq], 0.0), y[layout.bounds].copy(),
                           int(result.info.iter))
 
 
@@ -184,18 +287,18 @@ def qp_solver(name: str) -> QpSolver:
 class ElasticQp:
     """A QP with ℓ1 slacks on every row, and how to read the original step back.
 
-    Variables z = [d (n), s⁺ (m_eq), s⁻ (m_eq), t (m_in)]:
+    Variables z = [d (n), s⁺ (n_eq), s⁻ (n_eq), t (n_in)] (``layout``, the original QP's):
     A_eq d − s⁺ + s⁻ = b_eq,  A_in d − t <= b_in,  slacks >= 0, priced at ``penalty``.
     """
 
     qp: QpProblem
-    n: int
+    layout: QpLayout
 
     def step(self, solution: QpSolution) -> QpSolution:
         """The original variables' part of an elastic solution."""
-        n = self.n
-        return QpSolution(solution.status, solution.x[:n], solution.eq_multipliers,
-                          solution.ineq_multipliers, solution.bound_multipliers[:n],
+        d = self.layout.variables
+        return QpSolution(solution.status, solution.x[d], solution.eq_multipliers,
+                          solution.ineq_multipliers, solution.bound_multipliers[d],
                           solution.iterations)
 
 
@@ -203,24 +306,25 @@ def elastic(qp: QpProblem, penalty: float) -> ElasticQp:
     """The ℓ1 elastic version of ``qp`` (always feasible; multipliers bounded by the penalty)."""
     if not (math.isfinite(penalty) and penalty > 0):
         raise ValueError(f'elastic penalty must be finite and > 0, got {penalty!r}')
-    n, m_eq, m_in = qp.dim, qp.b_eq.size, qp.b_in.size
-    n_slack = 2 * m_eq + m_in
-    size = n + n_slack
+    layout = QpLayout.of(qp)
+    d, slacks, size = layout.variables, layout.slacks, layout.elastic_dim
     P = np.zeros((size, size))
-    P[:n, :n] = qp.P
-    P[n:, n:] = ELASTIC_REGULARIZATION * np.eye(n_slack)
-    c = np.concatenate([qp.c, np.full(n_slack, penalty)])
-    A_eq = np.zeros((m_eq, size))
-    A_eq[:, :n] = qp.A_eq
-    A_eq[:, n:n + m_eq] = -np.eye(m_eq)
-    A_eq[:, n + m_eq:n + 2 * m_eq] = np.eye(m_eq)
-    A_in = np.zeros((m_in, size))
-    A_in[:, :n] = qp.A_in
-    A_in[:, n + 2 * m_eq:] = -np.eye(m_in)
-    lower = np.concatenate([qp.lower, np.zeros(n_slack)])
-    upper = np.concatenate([qp.upper, np.full(n_slack, np.inf)])
-    return ElasticQp(QpProblem(P, c, A_eq, qp.b_eq, A_in, qp.b_in, lower, upper), n)
+    P[d, d] = qp.P
+    P[slacks, slacks] = ELASTIC_REGULARIZATION * np.eye(layout.n_slack)
+    c = np.empty(size)
+    c[d], c[slacks] = qp.c, penalty
+    A_eq = np.zeros((layout.n_eq, size))
+    A_eq[:, d] = qp.A_eq
+    A_eq[:, layout.eq_surplus] = -np.eye(layout.n_eq)
+    A_eq[:, layout.eq_deficit] = np.eye(layout.n_eq)
+    A_in = np.zeros((layout.n_in, size))
+    A_in[:, d] = qp.A_in
+    A_in[:, layout.ineq_slack] = -np.eye(layout.n_in)
+    lower, upper = np.empty(size), np.empty(size)
+    lower[d], lower[slacks] = qp.lower, 0.0
+    upper[d], upper[slacks] = qp.upper, np.inf
+    return ElasticQp(QpProblem(P, c, A_eq, qp.b_eq, A_in, qp.b_in, lower, upper), layout)
 
 
-__all__ = ['DaqpSolver', 'ElasticQp', 'OsqpSolver', 'QP_SOLVERS', 'QpProblem', 'QpSolution',
-           'QpSolver', 'elastic', 'qp_solver']
+__all__ = ['DaqpSolver', 'ElasticQp', 'OsqpSolver', 'QP_SOLVERS', 'QpLayout', 'QpProblem',
+           'QpSolution', 'QpSolver', 'elastic', 'qp_solver']

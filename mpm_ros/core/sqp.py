@@ -48,16 +48,24 @@ import numpy as np
 from mpm_ros.core.blas import one_blas_thread
 from mpm_ros.core.errors import ConfigError, choices_message
 from mpm_ros.core.kkt import first_order
-from mpm_ros.core.qp import QP_SOLVERS, OsqpSolver, QpProblem, QpSolution, elastic, qp_solver
+from mpm_ros.core.qp import (
+    QP_SOLVERS,
+    OsqpSolver,
+    QpProblem,
+    QpSolution,
+    QpSolverName,
+    elastic,
+    qp_solver,
+)
 from mpm_ros.core.types import FloatArray
 
 Sense = Literal['minimize', 'maximize']
 SqpStatus = Literal['converged', 'stalled', 'iteration_limit', 'deadline', 'qp_failure',
                     'nonfinite']
 HessianModel = Literal['bfgs', 'gauss-newton']
-HESSIAN_MODELS: tuple[str, ...] = ('bfgs', 'gauss-newton')
+HESSIAN_MODELS: tuple[HessianModel, ...] = ('bfgs', 'gauss-newton')
 RefineMode = Literal['adaptive', 'always', 'never']
-REFINE_MODES: tuple[str, ...] = ('adaptive', 'always', 'never')
+REFINE_MODES: tuple[RefineMode, ...] = ('adaptive', 'always', 'never')
 IntArray = Any  # numpy int64 arrays (row and group keys)
 
 
@@ -196,8 +204,12 @@ class SqpSettings:
         ineq_tolerance: max g at which the inequalities count as satisfied (distances are
             known to the GJK tolerance, 1e-7 m, so this is not tighter).
         max_step: Δ, the largest change of any tangent coordinate in one step; the box
-            shrinks to what the line search accepted and grows back by doubling.
+            shrinks to what the line search accepted and grows back by ``box_growth``.
         min_step: the smallest box.
+        box_growth: factor (dimensionless, >= 1) the box grows by after a full step that used
+            at least ``box_full_fraction`` of it (never beyond ``max_step``).
+        box_full_fraction: share (dimensionless, in (0, 1]) of the box the longest coordinate
+            of an accepted full step must reach for the box to grow.
         hessian: 'bfgs' (damped BFGS on the Lagrangian) or 'gauss-newton' (the problem's PSD
             curvature model of the cost alone, recomputed at every point).
         initial_hessian: B_0 = this × I for BFGS.
@@ -211,7 +223,21 @@ class SqpSettings:
         max_enrichments: times one iteration may add the rows a rejected step revealed.
         initial_penalty: ρ_0 of the merit.
         max_penalty: ρ never exceeds this (a larger one makes the elastic QP ill-conditioned).
-        elastic_penalty: slack price of the elastic QP, at least 10 ρ.
+        penalty_margin: Powell's rule keeps ρ at least this × the largest QP multiplier
+            (dimensionless, >= 1).
+        penalty_memory: weight (dimensionless, in [0, 1)) of the previous ρ when Powell's rule
+            moves ρ towards ``penalty_margin`` × the largest multiplier.
+        infeasible_penalty_growth: factor (dimensionless, >= 1) ρ grows by after a step from
+            the elastic QP (linearized constraints inconsistent: feasibility first).
+        penalty_descent: share (dimensionless, in (0, 1)) of the ρ-weighted violation a step
+            removes that its predicted merit decrease must keep; ρ is raised until it does
+            (Nocedal & Wright, eq. 18.36).
+        elastic_penalty: the lowest slack price of the elastic QP (units of ρ); the price
+            starts at max(this, ``elastic_penalty_factor`` × ρ).
+        elastic_penalty_factor: the elastic QP's first slack price is at least this × ρ
+            (dimensionless, >= 1).
+        elastic_penalty_cut: factor (dimensionless, in (0, 1)) the slack price is cut by
+            while the elastic QP fails, down to ``elastic_penalty``.
         regularization: δ added to the Gauss–Newton model's diagonal.
 
     """
@@ -222,18 +248,26 @@ class SqpSettings:
     ineq_tolerance: float = 1e-6
     max_step: float = 1.0
     min_step: float = 1e-3
-    hessian: str = 'bfgs'
+    box_growth: float = 2.0
+    box_full_fraction: float = 0.5
+    hessian: HessianModel = 'bfgs'
     initial_hessian: float = 0.01
     max_curvature: float = 1e4
-    qp_solver: str = 'daqp'
-    refine: str = 'adaptive'
+    qp_solver: QpSolverName = 'daqp'
+    refine: RefineMode = 'adaptive'
     armijo: float = 1e-4
     backtrack: float = 0.5
     max_backtracks: int = 12
     max_enrichments: int = 3
     initial_penalty: float = 1.0
     max_penalty: float = 1e4
+    penalty_margin: float = 1.1
+    penalty_memory: float = 0.5
+    infeasible_penalty_growth: float = 2.0
+    penalty_descent: float = 0.5
     elastic_penalty: float = 10.0
+    elastic_penalty_factor: float = 10.0
+    elastic_penalty_cut: float = 0.1
     regularization: float = 1e-4
 
     def __post_init__(self) -> None:
@@ -250,10 +284,26 @@ class SqpSettings:
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f'SqpSettings.{name} must be finite and > 0, got {value!r}')
-        if not 0.0 < self.armijo < 0.5:
-            raise ConfigError(f'SqpSettings.armijo must be in (0, 0.5), got {self.armijo!r}')
-        if not 0.0 < self.backtrack < 1.0:
-            raise ConfigError(f'SqpSettings.backtrack must be in (0, 1), got {self.backtrack!r}')
+        at_least_one = {
+            'box_growth': self.box_growth, 'penalty_margin': self.penalty_margin,
+            'infeasible_penalty_growth': self.infeasible_penalty_growth,
+            'elastic_penalty_factor': self.elastic_penalty_factor,
+        }
+        for name, value in at_least_one.items():
+            if not (math.isfinite(value) and value >= 1.0):
+                raise ConfigError(f'SqpSettings.{name} must be finite and >= 1, got {value!r}')
+        ranges = {  # name: (whether the value is in the range, the range)
+            'armijo': (0.0 < self.armijo < 0.5, '(0, 0.5)'),
+            'backtrack': (0.0 < self.backtrack < 1.0, '(0, 1)'),
+            'box_full_fraction': (0.0 < self.box_full_fraction <= 1.0, '(0, 1]'),
+            'penalty_memory': (0.0 <= self.penalty_memory < 1.0, '[0, 1)'),
+            'penalty_descent': (0.0 < self.penalty_descent < 1.0, '(0, 1)'),
+            'elastic_penalty_cut': (0.0 < self.elastic_penalty_cut < 1.0, '(0, 1)'),
+        }
+        for name, (inside, valid_range) in ranges.items():
+            if not inside:
+                raise ConfigError(f'SqpSettings.{name} must be in {valid_range}, '
+                                  f'got {getattr(self, name)!r}')
         for choice, chosen, valid in (('hessian', self.hessian, HESSIAN_MODELS),
                                       ('qp_solver', self.qp_solver, QP_SOLVERS),
                                       ('refine', self.refine, REFINE_MODES)):
@@ -401,14 +451,15 @@ class SqpSolver:
         solution = self._qp.solve(qp)
         if solution.solved:
             return solution, False
-        price = max(self.settings.elastic_penalty, 10.0 * penalty)
+        s = self.settings
+        price = max(s.elastic_penalty, s.elastic_penalty_factor * penalty)
         soft = elastic(qp, price)
         relaxed = self._qp.solve(soft.qp)
-        while not relaxed.solved and price > self.settings.elastic_penalty:
+        while not relaxed.solved and price > s.elastic_penalty:
             # A slack price far above the model's curvature (1e5 against a Hessian of 1e7 and
             # rows violated by decimetres: measured from uniform starts) defeats both solvers;
             # a lower one still gives a step towards feasibility.
-            price = max(self.settings.elastic_penalty, 0.1 * price)
+            price = max(s.elastic_penalty, s.elastic_penalty_cut * price)
             soft = elastic(qp, price)
             relaxed = self._qp.solve(soft.qp)
         if not relaxed.solved and not isinstance(self._qp, OsqpSolver):
@@ -492,10 +543,12 @@ class SqpSolver:
                 # problem's, and would feed back into that price.
                 largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
                 largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
-                penalty = max(1.1 * largest, 0.5 * (penalty + 1.1 * largest))
+                target = s.penalty_margin * largest
+                penalty = max(target, s.penalty_memory * penalty
+                              + (1.0 - s.penalty_memory) * target)
             else:
                 # The linearized constraints are inconsistent: feasibility first.
-                penalty *= 2.0
+                penalty *= s.infeasible_penalty_growth
             step = _Step(lin, hessian, qp, solution)
             step.model_groups = group_model(lin, lin.ineq + lin.ineq_jacobian @ d)
             model_violation = float(np.abs(ev.eq + lin.eq_jacobian @ d).sum()) + \
@@ -503,16 +556,16 @@ class SqpSolver:
             removed = ev.violation - model_violation
             quadratic = qp.objective(d)
             if not relaxed and removed > 0.0 and \
-                    penalty * removed - quadratic < 0.5 * penalty * removed:
+                    penalty * removed - quadratic < s.penalty_descent * penalty * removed:
                 # Enough weight on the violation the step removes for a descent direction.
-                penalty = max(penalty, 2.0 * quadratic / removed)
+                penalty = max(penalty, quadratic / (1.0 - s.penalty_descent) / removed)
             penalty = min(penalty, s.max_penalty)
             accepted, tried, alpha, rejected = self._line_search(step, sign, penalty, removed)
             evaluations += tried
             # The step box follows the line search: what was accepted is where the model holds.
             longest = float(np.max(np.abs(d), initial=0.0))
-            if accepted is not None and alpha >= 1.0 and longest >= 0.5 * box:
-                box = min(s.max_step, 2.0 * box)
+            if accepted is not None and alpha >= 1.0 and longest >= s.box_full_fraction * box:
+                box = min(s.max_step, s.box_growth * box)
             elif accepted is not None and alpha < 1.0:
                 box = max(s.min_step, alpha * longest)
             if accepted is None:
