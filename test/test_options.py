@@ -1,6 +1,8 @@
 """One table of options: the CLI and the node take their defaults and mapping from the core."""
 
 import math
+from pathlib import Path
+import re
 
 from mpm_ros.core.options import BY_NAME, OPTIONS, from_parameters, problem_settings, run_config
 from mpm_ros.core.problem import ProblemSettings
@@ -16,11 +18,11 @@ def test_cli_defaults_are_the_cores_but_for_the_worker_count():
     assert {o.name for o in OPTIONS if o.flag} <= set(values)
 
 
-def test_node_defaults_are_the_cores_but_for_the_budget():
+def test_node_defaults_are_the_cores():
     values = from_parameters({name: option.parameter_default
                               for name, option in PARAMETERS.items()})
     assert problem_settings(values) == ProblemSettings()
-    assert run_config(values) == RunConfig(budget_s=2.0)  # a service call: shorter
+    assert run_config(values) == RunConfig()
     assert all(option.parameter_default is not None for option in PARAMETERS.values())
     assert 'max_solves' not in PARAMETERS and 'world_frame' in PARAMETERS
 
@@ -35,3 +37,16 @@ def test_unset_parameter_values_mean_none():
     assert config.sigma == math.radians(20.0) and config.seed is None
     assert BY_NAME['time_budget'].unit == 's'
     assert BY_NAME['cost'].choices == ('contact', 'unconstrained-wrench', 'gravity')
+
+
+def test_the_node_docs_list_every_parameter_with_its_default():
+    text = (Path(__file__).parents[1] / 'docs' / 'ros_node.md').read_text()
+    table = text.split('## Parameters', 1)[1].split('\n## ', 1)[0]
+    rows = [[cell.strip() for cell in line.strip('|').split('|')]
+            for line in table.splitlines() if line.startswith('| `')]
+    names_and_default = [(re.findall(r'`(\w+)`', row[0]), row[1]) for row in rows]
+    assert {n for names, _ in names_and_default for n in names} == set(PARAMETERS)
+    for names, shown in names_and_default:
+        default = PARAMETERS[names[0]].parameter_default
+        if len(names) == 1 and type(default) in (int, float):
+            assert float(shown.split()[0]) == default, names[0]

@@ -8,10 +8,10 @@ values into a run with :func:`run_config` and :func:`problem_settings` (None: un
 
 ROS parameters cannot be None: where the core's default is None the node declares the option's
 ``unset`` value instead (0 postures, 0°, seed −1, ...), read back as None by
-:meth:`Option.from_parameter`. Two interfaces keep a default of their own, written out here
-rather than retyped: the node's budget (``node_default``) and the CLI's worker count
-(``cli_default``). The CLI checks values through the core's settings (which give the reason),
-not through the node's ranges, which are narrower where a ROS parameter needs a bound.
+:meth:`Option.from_parameter`. One default differs between the interfaces, written out here
+rather than retyped: the CLI's worker count (``cli_default``; a terminal run has the machine to
+itself, the node shares it). The CLI checks values through the core's settings (which give the
+reason), not through the node's ranges, which are narrower where a ROS parameter needs a bound.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class Option:
         unset: the parameter value that stands for None (ROS parameters have no None).
         unset_means: what an unset option does.
         node: the node declares it as a parameter.
-        node_default, cli_default: an interface's own default, when it differs.
+        cli_default: the CLI's own default, when it differs from the core's.
 
     """
 
@@ -67,14 +67,12 @@ class Option:
     unset: Any = None
     unset_means: str = ''
     node: bool = True
-    node_default: Any = _NOT_GIVEN
     cli_default: Any = _NOT_GIVEN
 
     @property
     def parameter_default(self) -> Any:
         """The default the node declares (never None)."""
-        value = self.default if self.node_default is _NOT_GIVEN else self.node_default
-        return self.unset if value is None else value
+        return self.unset if self.default is None else self.default
 
     @property
     def command_line_default(self) -> Any:
@@ -117,11 +115,10 @@ OPTIONS: tuple[Option, ...] = (
     Option('urdf_path', '--urdf', str, None, "URDF file overriding the config's", unset='',
            unset_means="the config's"),
     Option('strategy', '--strategy', str, _RUN.strategy, 'search strategy', choices=STRATEGIES),
-    # A service call answers an operator who waits for it: the node asks for less by default.
     Option('time_budget', '--budget', float, _RUN.budget_s,
            'wall-clock budget of a search, maximization included (on the node: of each '
            '~/suggest_postures request)',
-           unit='s', low=MIN_NODE_BUDGET_S, high=MAX_NODE_BUDGET_S, node_default=2.0),
+           unit='s', low=MIN_NODE_BUDGET_S, high=MAX_NODE_BUDGET_S),
     Option('max_postures', '--max-postures', int, _RUN.max_postures,
            'stop after this many distinct feasible postures', unset=0, unset_means='no cap',
            low=0, high=10000),

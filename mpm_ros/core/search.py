@@ -100,7 +100,7 @@ class RunConfig:
     """
 
     strategy: str = 'mpm'
-    budget_s: float = 3.0
+    budget_s: float = 2.0
     max_postures: int | None = None
     sigma: float | None = None
     seed: int | None = None
