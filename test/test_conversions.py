@@ -17,7 +17,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from mpm_ros.core.errors import ConfigError, InvalidInputError, RobotModelError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import OPTIONS
-from mpm_ros.core.problem import Posture, PostureSpec
+from mpm_ros.core.problem import FootLoad, Posture, PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.selection import Suggestion
 from mpm_ros.ros.conversions import (
@@ -30,6 +30,7 @@ from mpm_ros.ros.conversions import (
     largest_changes,
     nominal_from_joint_state,
     obstacle_from_marker,
+    posture_loads,
     posture_marker_ns,
     posture_markers,
     posture_to_joint_state,
@@ -381,6 +382,26 @@ def test_suggestion_summaries_share_changes_and_details():
     assert 'posture' not in suggestion_summaries([moved], [Suggestion(0, 1.0, 1, 1.0)],
                                                  nominal)[0]
     assert largest_changes(moved, nominal, count=1) == [('b', pytest.approx(-0.7))]
+
+
+def test_loads_say_what_holding_a_posture_takes_per_foot():
+    feet = (FootLoad(wrench=(1.0, -2.0, 300.0, 0.5, -0.25, 0.01), normal_force=300.0,
+                     cop_margin=0.031234567, friction_use=0.0123456),
+            FootLoad(wrench=(0.0, 0.0, -10.0, 0.0, 0.0, 0.0), normal_force=-10.0,
+                     cop_margin=None, friction_use=None))
+    pulling = Posture(**{**posture(1.0, 0.0).__dict__, 'feet': feet, 'max_torque': 12.345,
+                         'max_torque_joint': 'b', 'effort_ratio': 1.25,
+                         'over_effort_limit': True, 'max_deviation': 0.5,
+                         'max_deviation_joint': 'a'})
+    loads = posture_loads(pulling)
+    assert loads['max_torque_nm'] == 12.35 and loads['max_torque_joint'] == 'b'
+    assert loads['effort_ratio'] == 1.25 and loads['over_effort_limit'] is True
+    assert (loads['max_deviation_rad'], loads['max_deviation_joint']) == (0.5, 'a')
+    assert loads['feet'] == [
+        {'wrench': [1.0, -2.0, 300.0, 0.5, -0.25, 0.01], 'normal_force_n': 300.0,
+         'cop_margin_m': 0.03123, 'friction_use': 0.0123},
+        {'wrench': [0.0, 0.0, -10.0, 0.0, 0.0, 0.0], 'normal_force_n': -10.0,
+         'cop_margin_m': None, 'friction_use': None}]
 
 
 def test_json_has_no_non_finite_numbers():

@@ -149,10 +149,16 @@ def test_grid_layout_and_bad_input(run_result, tmp_path):
 
 def test_minimum_panels_say_what_holding_them_takes(run_result):
     problem, result = run_result
-    note = load_note(problem.posture(result.minima[0].x))
-    assert note.startswith('max |τ| ') and ' of limits)' in note and ', feet ' in note
-    shares = [int(p.rstrip('%')) for p in note.split(', feet ')[1].split('/')]
+    posture = problem.posture(result.minima[0].x)
+    loads, holding = load_note(posture).split('\n')
+    assert loads.startswith('max |τ| ') and ' of limits)' in loads and ', feet ' in loads
+    shares = [int(p.rstrip('%')) for p in loads.split(', feet ')[1].split('/')]
     assert len(shares) == 2 and abs(sum(shares) - 100) <= 1
+    margin = min(f.cop_margin for f in posture.feet)
+    use = max(f.friction_use for f in posture.feet)
+    assert holding == (f'CoP ≥ {1000 * margin:.0f} mm in, friction ≤ {use:.0%}, '
+                       f'Δq ≤ {posture.max_deviation:.2f} rad')
+    assert margin > 0.0 and use <= 1.0 + 1e-6 and posture.max_deviation > 0.0
 
 
 def test_labels():

@@ -701,8 +701,8 @@ def posture_loads(posture: Posture) -> dict[str, Any]:
 
     ``max_torque_nm`` and its joint, ``effort_ratio`` (largest |τ| / the URDF's effort limit)
     and ``over_effort_limit``; ``max_deviation_rad`` from the nominal and its joint; per foot
-    ``normal_force_n``, ``cop_margin_m`` (inside the sole; null when it would pull) and
-    ``friction_use`` (|f_t| / μ f_z).
+    ``wrench`` (force N then moment N·m, sole frame), ``normal_force_n``, ``cop_margin_m``
+    (inside the sole; null when it would pull) and ``friction_use`` (|f_t| / μ f_z).
     """
     return {
         'max_torque_nm': _rounded(posture.max_torque, 2),
@@ -711,7 +711,8 @@ def posture_loads(posture: Posture) -> dict[str, Any]:
         'over_effort_limit': posture.over_effort_limit,
         'max_deviation_rad': _rounded(posture.max_deviation, 4),
         'max_deviation_joint': posture.max_deviation_joint,
-        'feet': [{'normal_force_n': _rounded(f.normal_force, 2),
+        'feet': [{'wrench': [_rounded(w, 3) for w in f.wrench],
+                  'normal_force_n': _rounded(f.normal_force, 2),
                   'cop_margin_m': _rounded(f.cop_margin, 5),
                   'friction_use': _rounded(f.friction_use, 4)} for f in posture.feet],
     }

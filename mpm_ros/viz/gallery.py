@@ -45,7 +45,12 @@ def cost_label(title: str, cost: float, nominal_cost: float | None = None,
 
 
 def load_note(posture: Posture) -> str:
-    """What holding a posture takes: largest torque, share of the effort limits, feet shares."""
+    """What holding a posture takes, two lines.
+
+    The largest torque, its share of the effort limits and the feet's shares of the load; then
+    the smallest centre-of-pressure margin inside a sole (mm), the largest friction use
+    (‖f_t‖ / μ f_z) and the largest joint change from the nominal (rad).
+    """
     torque = f'max |τ| {posture.max_torque:.0f} N·m'
     if posture.effort_ratio is not None:
         torque += f' (≤ {posture.effort_ratio:.0%} of limits)'
@@ -53,9 +58,17 @@ def load_note(posture: Posture) -> str:
         torque += ' OVER A LIMIT'
     forces = [f.normal_force for f in posture.feet]
     total = sum(forces)
-    if len(forces) < 2 or not total > 0.0:
-        return torque
-    return torque + ', feet ' + '/'.join(f'{force / total:.0%}' for force in forces)
+    if len(forces) >= 2 and total > 0.0:
+        torque += ', feet ' + '/'.join(f'{force / total:.0%}' for force in forces)
+    holding = []
+    margins = [f.cop_margin for f in posture.feet]
+    if margins and all(m is not None for m in margins):
+        holding.append(f'CoP ≥ {1000 * min(m for m in margins if m is not None):.0f} mm in')
+    uses = [f.friction_use for f in posture.feet]
+    if uses and all(u is not None for u in uses):
+        holding.append(f'friction ≤ {max(u for u in uses if u is not None):.0%}')
+    holding.append(f'Δq ≤ {posture.max_deviation:.2f} rad')
+    return torque + '\n' + ', '.join(holding)
 
 
 def render_result(problem: PostureProblem, result: RunResult, path: str | Path,

@@ -2,7 +2,8 @@
 
 Headless by construction: a bare matplotlib ``Figure`` on the Agg canvas (no pyplot, no display,
 no GPU); a 14-panel gallery takes about 1.5 s. Each panel is :data:`PANEL_WIDTH_PX` x
-:data:`PANEL_HEIGHT_PX` pixels (the label in its top :data:`TITLE_PX`), so a gallery of
+:data:`PANEL_HEIGHT_PX` pixels (the label in its top :data:`TITLE_PX`, plus
+:data:`LABEL_LINE_PX` for each label line beyond two), so a gallery of
 ``rows x columns`` panels is exactly ``columns * PANEL_WIDTH_PX`` wide and
 ``rows * PANEL_HEIGHT_PX`` high; unused cells of the last row stay white. Under every robot:
 the ground tile with a 0.2 m grid, the robot's shadow, the support polygon of the feet (green)
@@ -32,6 +33,8 @@ PANEL_WIDTH_PX = 320
 PANEL_HEIGHT_PX = 400
 DPI = 100
 TITLE_PX = 44
+# Each label line after the first two takes this much more of the panel's top.
+LABEL_LINE_PX = 12
 SUPPORT_RGBA = (0.20, 0.65, 0.25, 0.45)
 GROUND_RGB = (0.90, 0.90, 0.88)
 REFERENCE_BACKGROUNDS = ((0.91, 0.95, 1.0), (1.0, 0.93, 0.91))
@@ -150,7 +153,9 @@ def render_postures(problem: PostureProblem, postures: Sequence[tuple[str, Float
                                     axis=0),
                              np.max([d.bounds[2:] for d in drawings] + [ground.max(axis=0)],
                                     axis=0)])
-    xlim, ylim = _limits(bounds, PANEL_WIDTH_PX, PANEL_HEIGHT_PX - TITLE_PX)
+    title_px = TITLE_PX + LABEL_LINE_PX * max(0, max(len(label.splitlines())
+                                                    for label, _ in postures) - 2)
+    xlim, ylim = _limits(bounds, PANEL_WIDTH_PX, PANEL_HEIGHT_PX - title_px)
     hull = np.asarray(problem.support_hull, dtype=float)
     stage = _Stage(xlim, ylim, ground, ground_grid(corners[0, :2], corners[2, :2], camera),
                    camera.project(np.column_stack([hull, np.zeros(len(hull))])))
@@ -168,7 +173,7 @@ def render_postures(problem: PostureProblem, postures: Sequence[tuple[str, Float
             figure.patches.append(Rectangle((left, bottom), width, height, facecolor=tint,
                                             edgecolor='none', transform=figure.transFigure,
                                             figure=figure, zorder=-10))
-        _draw_panel(figure, (left, bottom, width, height - TITLE_PX * px), stage, drawing)
+        _draw_panel(figure, (left, bottom, width, height - title_px * px), stage, drawing)
         title, _, subtitle = label.partition('\n')
         top = bottom + height - 7.0 * px
         figure.text(left + 0.5 * width, top, title, ha='center', va='top', fontsize=11.5,
