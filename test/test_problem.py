@@ -13,6 +13,7 @@ from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.terms.collisions import Pieces
+from mpm_ros.core.types import BASE_NQ
 
 CONFIG = str(default_config_path())
 MODES = ['contact', 'unconstrained-wrench', 'gravity']
@@ -215,6 +216,61 @@ def test_wrench_qp_matches_an_independent_solution(contact, active):
         assert float(state.torques @ state.torques) == pytest.approx(value, rel=1e-6)
 
 
+# A posture built by hand where least squares pulls: standing on straight legs, leaning left.
+# rl (+y) is the left leg, rr the right one. Hip roll = -ankle roll sways both legs 4 deg to the
+# left as a parallelogram (the soles stay flat, only the base moves: 66 mm over the left foot).
+# Each knee is 3 deg short of the stretched-leg singularity (-0.299 rad), its hip and ankle pitch
+# splitting the bend (the soles stay flat): the legs carry axial loads at almost no torque. The
+# arms reach out to the left, elbows straight. The COM ends 38 mm beyond the left sole's centre
+# line, 12 mm inside its outer edge. (The sway and the arms were tuned on a small grid of these
+# few joints so that the COM lies in that band.)
+LEAN_LEFT = {
+    'rl_hip_roll': -0.07, 'rl_ankle_roll': 0.07, 'rr_hip_roll': -0.07, 'rr_ankle_roll': 0.07,
+    'rl_knee_pitch': -0.35, 'rl_hip_pitch': 0.175, 'rl_ankle_pitch': 0.175,
+    'rr_knee_pitch': -0.35, 'rr_hip_pitch': 0.175, 'rr_ankle_pitch': 0.175,
+    'fl_hip_roll': -1.57, 'fl_knee_pitch': -0.3, 'fr_hip_roll': -0.85, 'fr_knee_pitch': -0.3,
+}
+
+
+def test_a_lean_least_squares_holds_by_pulling_is_held_by_the_contact_wrenches(
+        contact, least_squares):
+    q = contact.with_joints(LEAN_LEFT)
+    # The posture as built: the joints as set (the projection only moved the base), the feet on
+    # their targets, nothing in collision, the COM over the left sole beyond its centre line.
+    index = contact.robot.joint_index
+    for name, value in LEAN_LEFT.items():
+        assert q[7 + index[name]] == pytest.approx(value, abs=1e-9)
+    assert np.abs(contact.evaluate(q).eq).max() <= 1e-10
+    assert contact.check(q).feasible
+    com = pin.centerOfMass(contact.model, contact.model.createData(), q)
+    left_y = contact.foot_targets[0].translation[1]
+    assert left_y + 0.03 < com[1] < left_y + contact.robot.config.feet[0].sole_y[1] - 0.005
+    loose, held = least_squares.posture(q), contact.posture(q)
+    weight = contact.robot.total_mass * 9.81
+    # Both splits hold the base in equilibrium: the feet carry the weight.
+    assert sum(loose.foot_normal_forces) == pytest.approx(weight, rel=1e-6)
+    assert sum(held.foot_normal_forces) == pytest.approx(weight, rel=1e-6)
+    # Least squares carries the weight along the nearly free axial direction of the straight
+    # legs and so balances the lean by a lever between the feet: it pulls the right foot down
+    # (measured: 1574 N left, -52 N right).
+    assert loose.feet[0].normal_force > weight
+    assert loose.feet[1].normal_force < -40.0
+    assert loose.feet[1].cop_margin is None and loose.feet[1].friction_use is None
+    # The contact wrenches keep every foot pushing (the right one at f_min: 1492 N and 30.5 N),
+    # its centre of pressure in its sole and its tangential force within friction.
+    assert held.holdable and held.feasible
+    min_force = contact.contact.min_normal_force
+    assert min_force > 0.0
+    for load in held.feet:
+        assert load.normal_force >= min_force - 1e-6
+        assert load.cop_margin is not None and load.cop_margin >= -1e-9
+        assert load.friction_use is not None and load.friction_use <= 1.0 + 1e-9
+    # ... and are the QP's solution (an independent solver agrees), dearer than least squares.
+    value, _ = wrench_qp_by_slsqp(contact, q)
+    assert held.cost == pytest.approx(value, rel=1e-6)
+    assert held.cost > loose.cost
+
+
 def test_holdable_wrenches_where_least_squares_pulls_or_tips(contact, least_squares):
     # Standing postures where the least-squares distribution puts a centre of pressure 5 cm
     # or more outside its sole (or pulls); the holdable one keeps every foot pushing, inside
@@ -279,12 +335,26 @@ def test_nominal_term_gradient_and_bounds():
         plain.cost(q) + 5000.0 * float(np.sum((q[7:] - joints) ** 2)))
 
 
-def test_contact_cost_is_lower_than_gravity_cost():
-    q = PostureSpec(CONFIG).build().nominal_x
-    contact_cost = PostureSpec(CONFIG).build().cost(q)
-    gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build().cost(q)
-    assert contact_cost != pytest.approx(gravity)
-    assert contact_cost > 0 and gravity > 0
+def test_contact_cost_bounds_least_squares_and_is_not_the_gravity_cost(contact, least_squares):
+    # No order with gravity: its τ = S g(q) is the robot hung by its base (λ = 0), which breaks
+    # the base equilibrium the contact wrenches keep; at the nominal the bent knees carry the
+    # weight and the contact cost is the larger (7486 against 5549 (N·m)²). What the maths does
+    # fix: the feet wrenches never reach the arms, whose torques are gravity's in both modes;
+    # and least squares is the contact QP without its contact rows, so never dearer.
+    gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build()
+    q = contact.nominal_x
+    held, hung = contact.torques(q), gravity.torques(q)
+    arms = np.array([name.startswith(('fl_', 'fr_')) for name in contact.joint_names])
+    np.testing.assert_allclose(held[arms], hung[arms], atol=1e-9)
+    assert np.abs(held[~arms] - hung[~arms]).max() > 10.0
+    knee = contact.robot.joint_index['rl_knee_pitch']
+    assert held[knee] > 20.0 and abs(hung[knee]) < 10.0
+    assert contact.cost(q) > gravity.cost(q) > 0.0
+    # The nominal's least-squares split is holdable: it is the contact cost's too.
+    assert contact.cost(q) == pytest.approx(least_squares.cost(q), rel=1e-12)
+    for seed in range(8):
+        x = standing_posture(contact, seed, sigma=0.35)
+        assert contact.cost(x) >= least_squares.cost(x) * (1.0 - 1e-9)
 
 
 def test_nominal_is_feasible_and_seated():
@@ -399,6 +469,23 @@ def test_with_joints_sets_a_posture_by_name_and_refuses_unknown_names(contact):
         contact.with_joints({'fl_knee_pitch': math.inf})
 
 
+def test_with_joints_moves_the_base_so_a_posture_on_its_feet_keeps_its_joints(contact):
+    # A crouch (the soles stay flat: hip + knee + ankle pitch = 0) lowers the base by about
+    # 0.1 m: the base is placed, the legs are not bent back to the nominal's height.
+    crouch = {f'{leg}_{joint}': value for leg in ('rl', 'rr')
+              for joint, value in (('hip_pitch', 0.6), ('knee_pitch', -1.2),
+                                   ('ankle_pitch', 0.6))}
+    q = contact.with_joints(crouch)
+    index = contact.robot.joint_index
+    assert [q[BASE_NQ + index[name]] for name in crouch] == list(crouch.values())
+    assert q[2] < contact.nominal_x[2] - 0.05
+    assert np.abs(contact.evaluate(q).eq).max() <= 1e-10
+    # A posture sent back by its joints ("more like this") comes back as it was.
+    again = contact.with_joints(dict(zip(contact.joint_names, contact.coordinates(q))))
+    np.testing.assert_array_equal(contact.coordinates(again), contact.coordinates(q))
+    np.testing.assert_allclose(again[:BASE_NQ], q[:BASE_NQ], atol=1e-9)
+
+
 @pytest.mark.parametrize('bad', [dict(cost='magic'), dict(nominal_weight=-1.0),
                                  dict(max_deviation_deg=0.0), dict(friction=-0.1),
                                  dict(min_normal_force=0.6), dict(collision_margin=1.0)])
@@ -440,6 +527,50 @@ def test_posture_report_gives_loads_efforts_and_deviation():
     assert document['feet'][0]['normal_force_n'] == posture.feet[0].normal_force
     gravity = PostureSpec(CONFIG, settings=ProblemSettings(cost='gravity')).build()
     assert gravity.posture(gravity.nominal_x).feet == ()
+
+
+def with_lowered_effort(joint, effort):
+    """The default problem on a copy of the URDF whose ``joint`` has <limit effort=effort>."""
+    text = (Path(CONFIG).parent / 'warec1.urdf').read_text()
+    start = text.index(f'<joint name="{joint}"')
+    end = text.index('</joint>', start)
+    block = text[start:end]
+    assert block.count('effort="300"') == 1
+    text = text[:start] + block.replace('effort="300"', f'effort="{effort}"') + text[end:]
+    return PostureSpec(CONFIG, urdf_xml=text).build()
+
+
+def test_torques_above_the_urdf_effort_limits_are_flagged(contact):
+    # The hand-built lean: the left arm held out sideways has the largest torque (fl_hip_roll,
+    # 135 N·m), the left ankle roll 68 N·m; WAREC-1's URDF gives every joint 300 N·m.
+    q = contact.with_joints(LEAN_LEFT)
+    within = contact.posture(q)
+    assert within.max_torque_joint == 'fl_hip_roll'
+    assert within.max_torque == pytest.approx(135.0, abs=1.0)
+    assert within.effort_ratio == pytest.approx(within.max_torque / 300.0)
+    assert not within.over_effort_limit and within.to_json()['over_effort_limit'] is False
+    ankle = contact.robot.joint_index['rl_ankle_roll']
+    ankle_torque = abs(within.torques[ankle])
+    assert 50.0 < ankle_torque < within.max_torque
+    # The arm's limit lowered to 100 N·m: same torques, the flag is up on the named joint.
+    weak_arm = with_lowered_effort('fl_hip_roll', 100)
+    limits = weak_arm.robot.effort_limits
+    assert limits[weak_arm.robot.joint_index['fl_hip_roll']] == 100.0
+    assert np.count_nonzero(limits == 300.0) == limits.size - 1
+    over = weak_arm.posture(q)
+    np.testing.assert_allclose(over.torques, within.torques, atol=1e-9)
+    assert over.over_effort_limit and over.to_json()['over_effort_limit'] is True
+    assert over.max_torque_joint == 'fl_hip_roll'
+    assert over.effort_ratio == pytest.approx(within.max_torque / 100.0)
+    # A joint other than the largest torque's past its own limit (the ankle's at 50 N·m): the
+    # ratio is per joint, not the largest torque against its joint's limit.
+    weak_ankle = with_lowered_effort('rl_ankle_roll', 50)
+    over = weak_ankle.posture(q)
+    assert over.over_effort_limit
+    assert over.effort_ratio == pytest.approx(ankle_torque / 50.0)
+    # Just above the ankle's torque the flag is down again.
+    assert not with_lowered_effort('rl_ankle_roll', math.ceil(ankle_torque)).posture(
+        q).over_effort_limit
 
 
 def test_terms_read_only_the_kinematics_they_are_given(contact):

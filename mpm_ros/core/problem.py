@@ -842,6 +842,11 @@ class PostureProblem:
     def with_joints(self, joints: Mapping[str, float]) -> FloatArray:
         """The nominal configuration with the named joints set (clamped), feet re-seated.
 
+        The base moves first, rigidly, to where the legs put the feet on their targets (the
+        midpoint on SE(3) of the base poses each foot implies); only what that leaves is
+        projected onto the feet through the joints. So the joints of a posture that holds
+        the feet (e.g. a suggestion, sent back as "more like this") come back unchanged.
+
         Raises:
             InvalidInputError: an unknown joint (the message lists the valid ones) or a
                 non-finite value.
@@ -856,8 +861,25 @@ class PostureProblem:
                 raise InvalidInputError(f'joint {name!r} is {value}, not finite')
             q[BASE_NQ + index[name]] = value
         np.clip(q[BASE_NQ:], self.lower, self.upper, out=q[BASE_NQ:])
+        q[:BASE_NQ] = pin.SE3ToXYZQUAT(self._base_on_feet(q))
         projected = self.project(q)
         return projected if projected is not None else q
+
+    def _base_on_feet(self, q: FloatArray) -> pin.SE3:
+        """The base pose that puts the feet of q's joints on their targets (their midpoint).
+
+        A foot at world pose F under the base pose B lands on its target T under the base
+        pose T · F⁻¹ · B; the two feet's poses are averaged along the geodesic of SE(3).
+        """
+        base = pin.XYZQUATToSE3(q[:BASE_NQ])
+        placements = self.kinematics.at(q).frame_placements
+        implied = [target * placements[frame].inverse() * base
+                   for frame, target in zip(self.feet.frames, self.feet.targets)]
+        first = implied[0]
+        if len(implied) == 1:
+            return first
+        middle = np.mean([pin.log6(first.actInv(other)).vector for other in implied], axis=0)
+        return first * pin.exp6(middle)
 
 
 @lru_cache(maxsize=4)
