@@ -391,11 +391,13 @@ def test_loads_say_what_holding_a_posture_takes_per_foot():
                      cop_margin=None, friction_use=None))
     pulling = Posture(**{**posture(1.0, 0.0).__dict__, 'feet': feet, 'max_torque': 12.345,
                          'max_torque_joint': 'b', 'effort_ratio': 1.25,
+                         'effort_ratio_joint': 'c',
                          'over_effort_limit': True, 'max_deviation': 0.5,
                          'max_deviation_joint': 'a'})
     loads = posture_loads(pulling)
     assert loads['max_torque_nm'] == 12.35 and loads['max_torque_joint'] == 'b'
     assert loads['effort_ratio'] == 1.25 and loads['over_effort_limit'] is True
+    assert loads['effort_ratio_joint'] == 'c'
     assert (loads['max_deviation_rad'], loads['max_deviation_joint']) == (0.5, 'a')
     assert loads['feet'] == [
         {'wrench': [1.0, -2.0, 300.0, 0.5, -0.25, 0.01], 'normal_force_n': 300.0,

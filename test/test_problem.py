@@ -560,13 +560,14 @@ def test_torques_above_the_urdf_effort_limits_are_flagged(contact):
     over = weak_arm.posture(q)
     np.testing.assert_allclose(over.torques, within.torques, atol=1e-9)
     assert over.over_effort_limit and over.to_json()['over_effort_limit'] is True
-    assert over.max_torque_joint == 'fl_hip_roll'
+    assert over.max_torque_joint == over.effort_ratio_joint == 'fl_hip_roll'
     assert over.effort_ratio == pytest.approx(within.max_torque / 100.0)
     # A joint other than the largest torque's past its own limit (the ankle's at 50 N·m): the
     # ratio is per joint, not the largest torque against its joint's limit.
     weak_ankle = with_lowered_effort('rl_ankle_roll', 50)
     over = weak_ankle.posture(q)
-    assert over.over_effort_limit
+    assert over.over_effort_limit and over.effort_ratio_joint == 'rl_ankle_roll'
+    assert over.to_json()['effort_ratio_joint'] == 'rl_ankle_roll'
     assert over.effort_ratio == pytest.approx(ankle_torque / 50.0)
     # Just above the ankle's torque the flag is down again.
     assert not with_lowered_effort('rl_ankle_roll', math.ceil(ankle_torque)).posture(

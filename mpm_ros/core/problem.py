@@ -202,7 +202,8 @@ class Posture:
         holdable: a wrench distribution within the contact rows exists (contact mode).
         feet: each foot's load (empty in the gravity mode).
         max_torque: the largest |τ_i|, N·m, and ``max_torque_joint`` its joint.
-        effort_ratio: max_i |τ_i| / effort_i over joints with an effort limit (URDF).
+        effort_ratio: max_i |τ_i| / effort_i over joints with an effort limit (URDF), and
+            ``effort_ratio_joint`` that joint (the one over its limit, when one is).
         over_effort_limit: some |τ_i| exceeds its URDF effort limit.
         max_deviation: the largest |q_i − q_nom,i|, rad, and ``max_deviation_joint`` its joint.
 
@@ -223,6 +224,7 @@ class Posture:
     max_torque: float = 0.0
     max_torque_joint: str = ''
     effort_ratio: float | None = None
+    effort_ratio_joint: str = ''
     over_effort_limit: bool = False
     max_deviation: float = 0.0
     max_deviation_joint: str = ''
@@ -251,7 +253,8 @@ class Posture:
             'foot_normal_forces_n': list(self.foot_normal_forces),
             'cop_margins_m': list(self.cop_margins),
             'max_torque_nm': self.max_torque, 'max_torque_joint': self.max_torque_joint,
-            'effort_ratio': self.effort_ratio, 'over_effort_limit': self.over_effort_limit,
+            'effort_ratio': self.effort_ratio, 'effort_ratio_joint': self.effort_ratio_joint,
+            'over_effort_limit': self.over_effort_limit,
             'max_deviation_rad': self.max_deviation,
             'max_deviation_joint': self.max_deviation_joint,
         }
@@ -768,8 +771,10 @@ class PostureProblem:
         position, orientation = q[BASE_POSITION], q[BASE_ORIENTATION]
         worst = int(np.argmax(np.abs(tau))) if tau.size else 0
         limits = self.robot.effort_limits
-        limited = limits > 0.0
-        ratio = float(np.max(np.abs(tau[limited]) / limits[limited])) if limited.any() else None
+        limited = np.flatnonzero(limits > 0.0)
+        shares = np.abs(tau[limited]) / limits[limited]
+        loaded = int(limited[np.argmax(shares)]) if limited.size else None
+        ratio = float(shares.max()) if loaded is not None else None
         deviation = np.abs(self.closeness.deviation(q))
         farthest = int(np.argmax(deviation)) if deviation.size else 0
         return Posture(
@@ -785,7 +790,9 @@ class PostureProblem:
             feet=self._foot_loads(torque),
             max_torque=float(abs(tau[worst])) if tau.size else 0.0,
             max_torque_joint=self.joint_names[worst] if tau.size else '',
-            effort_ratio=ratio, over_effort_limit=ratio is not None and ratio > 1.0,
+            effort_ratio=ratio,
+            effort_ratio_joint=self.joint_names[loaded] if loaded is not None else '',
+            over_effort_limit=ratio is not None and ratio > 1.0,
             max_deviation=float(deviation[farthest]) if deviation.size else 0.0,
             max_deviation_joint=self.joint_names[farthest] if deviation.size else '')
 

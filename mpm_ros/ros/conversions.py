@@ -700,14 +700,16 @@ def posture_loads(posture: Posture) -> dict[str, Any]:
     """What holding a posture takes, for the summary (same order as ``costs``).
 
     ``max_torque_nm`` and its joint, ``effort_ratio`` (largest |τ| / the URDF's effort limit)
-    and ``over_effort_limit``; ``max_deviation_rad`` from the nominal and its joint; per foot
-    ``wrench`` (force N then moment N·m, sole frame), ``normal_force_n``, ``cop_margin_m``
-    (inside the sole; null when it would pull) and ``friction_use`` (|f_t| / μ f_z).
+    and its joint, ``over_effort_limit``; ``max_deviation_rad`` from the nominal and its
+    joint; per foot ``wrench`` (force N then moment N·m, sole frame), ``normal_force_n``,
+    ``cop_margin_m`` (inside the sole; null when it would pull) and ``friction_use``
+    (|f_t| / μ f_z).
     """
     return {
         'max_torque_nm': _rounded(posture.max_torque, 2),
         'max_torque_joint': posture.max_torque_joint,
         'effort_ratio': _rounded(posture.effort_ratio, 4),
+        'effort_ratio_joint': posture.effort_ratio_joint,
         'over_effort_limit': posture.over_effort_limit,
         'max_deviation_rad': _rounded(posture.max_deviation, 4),
         'max_deviation_joint': posture.max_deviation_joint,

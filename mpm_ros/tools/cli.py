@@ -20,7 +20,7 @@ from mpm_ros.core.errors import MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
 from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
-from mpm_ros.core.problem import PostureProblem, PostureSpec
+from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec
 from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.selection import SelectionRule, Suggestion, select_minima
@@ -132,6 +132,11 @@ def result_json(args: argparse.Namespace, problem: PostureProblem, result: RunRe
         for s in suggestions])
 
 
+def _over_limit(posture: Posture) -> str:
+    return f'  OVER THE EFFORT LIMIT of {posture.effort_ratio_joint}' \
+        if posture.over_effort_limit else ''
+
+
 def format_table(problem: PostureProblem, result: RunResult, top: int,
                  suggestions: Sequence[Suggestion] = ()) -> str:
     """The printed table and summary line; suggested rows are marked with an asterisk."""
@@ -147,7 +152,7 @@ def format_table(problem: PostureProblem, result: RunResult, top: int,
             f'{posture.min_distance * 1000:>11.1f} {posture.com_margin * 1000:>13.1f} '
             f'{minimum.kkt_residual:>7.1e} {minimum.hits:>4}  '
             f'{"isolated" if minimum.isolated else "flat"}'
-            f'{"  OVER EFFORT LIMIT" if posture.over_effort_limit else ""}')
+            f'{_over_limit(posture)}')
     if len(result.minima) > top:
         lines.append(f'  ... {len(result.minima) - top} more (use --top or --json)')
     if suggestions:

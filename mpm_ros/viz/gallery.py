@@ -55,7 +55,7 @@ def load_note(posture: Posture) -> str:
     if posture.effort_ratio is not None:
         torque += f' (≤ {posture.effort_ratio:.0%} of limits)'
     if posture.over_effort_limit:
-        torque += ' OVER A LIMIT'
+        torque += f' OVER THE LIMIT of {posture.effort_ratio_joint}'
     forces = [f.normal_force for f in posture.feet]
     total = sum(forces)
     if len(forces) >= 2 and total > 0.0:
