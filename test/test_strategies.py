@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from mpm_ros.core.certificate import certify
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.minima import MinimaSet, Minimum
@@ -179,6 +180,22 @@ def test_no_returned_posture_pulls_tips_or_slides(search):
             assert load.normal_force >= problem.contact.min_normal_force - 1e-6
             assert load.cop_margin is not None and load.cop_margin >= -1e-9
             assert load.friction_use is not None and load.friction_use <= 1.0 + 1e-9
+
+
+def test_minima_where_the_wrench_qp_holds_rows_active_are_certified(search):
+    # Where the feet wrenches sit on a contact row (a foot at f_min, a CoP on a sole's edge,
+    # friction at the pyramid) the cost's curvature jumps: the SQP must still converge there,
+    # and the certificate, recomputed here without the solver's hints, must hold.
+    result = search.run(SPEC, RunConfig(strategy='mpm', budget_s=60.0, max_solves=8, seed=3))
+    assert result.stop_reason == 'max_solves'
+    problem, _ = search.problem(SPEC)
+    on_a_row = [m for m in result.minima if problem.static_torque.evaluate(
+        problem.kinematics.at(m.x, derivatives=True)).active_rows.size]
+    assert on_a_row, 'no minimum with an active wrench row: the test checks nothing'
+    for minimum in on_a_row:
+        certificate = certify(problem, minimum.x)
+        assert certificate.certified, certificate.reason
+        assert certificate.kkt_residual <= 1e-4
 
 
 def test_a_larger_nominal_weight_keeps_suggestions_closer_to_the_nominal(search):
