@@ -17,7 +17,7 @@ from mpm_ros.core import qp
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import RunConfig, Search, run_search
+from mpm_ros.core.search import GRACE_S, RunConfig, Search, run_search
 
 
 def sometimes_nan(x):
@@ -115,15 +115,41 @@ def test_workers_exit_when_their_parent_is_killed():
         parent.kill()
 
 
+def _children(pid):
+    try:
+        return [int(p) for p in Path(f'/proc/{pid}/task/{pid}/children').read_text().split()]
+    except OSError:
+        return []
+
+
+def _ignores_sigint(pid):
+    """A worker running its loop (it ignores SIGINT there; still importing, it would not)."""
+    try:
+        command = Path(f'/proc/{pid}/cmdline').read_bytes()
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return False
+    if b'spawn_main' not in command:
+        return False
+    ignored = next(line.split()[1] for line in status.splitlines() if line.startswith('SigIgn:'))
+    return bool(int(ignored, 16) & (1 << (signal.SIGINT - 1)))
+
+
 def test_ctrl_c_ends_the_cli_with_its_workers():
     proc = subprocess.Popen(
         [sys.executable, '-m', 'mpm_ros.tools.cli', '--budget', '60', '--workers', '2', '--quiet'],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ),
         start_new_session=True)
     try:
-        time.sleep(4.0)  # model loaded, workers spawned, solving (OSQP running most of the time)
-        children = [int(p) for p in Path(f'/proc/{proc.pid}/task/{proc.pid}/children')
-                    .read_text().split()]
+        # Not a fixed sleep: the interrupt must come once main() runs the search (its handler
+        # is set), with the worker in its loop, however long the imports take.
+        end = time.monotonic() + 30.0
+        while not any(_ignores_sigint(c) for c in _children(proc.pid)):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < end, 'the CLI did not start its worker in 30 s'
+            time.sleep(0.1)
+        time.sleep(1.0)  # solving (OSQP running most of the time)
+        children = _children(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
         _, err = proc.communicate(timeout=10)
         assert proc.returncode == 130
@@ -144,7 +170,8 @@ def test_a_killed_worker_neither_hangs_the_run_nor_starves_the_next():
         threading.Timer(1.0, lambda: os.kill(victim.pid, signal.SIGKILL)).start()
         start = time.monotonic()
         result = search.run(spec, RunConfig(strategy='nominal', budget_s=2.5, workers=3, seed=0))
-        assert time.monotonic() - start < 2.5 + 1.5
+        # The budget, the grace for solves in flight, and slack: the dead worker holds nothing.
+        assert time.monotonic() - start < 2.5 + GRACE_S + 1.5
         assert result.stats.worker_failures == 1
         assert result.stats.local_solves > 0
         # The survivor's results still arrive (no queue shared with the dead worker) ...

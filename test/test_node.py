@@ -33,14 +33,19 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.search import RunConfig
 from mpm_ros.ros.node import PostureSuggester
 
 # 2 s, not 1: twice today a 1-s request found nothing (0 local solves in 1.45 s) after a
 # stall not reproduced since (see the stop's note); the tests are about the node, not that.
+# Tests that need postures do not rely on it: they ask for LONG_BUDGET_S capped by
+# max_postures (done in about a second here, and on a much slower machine still well inside).
 BUDGET_S = 2.0
+LONG_BUDGET_S = 10.0
+# Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default).
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
-             'strategy': 'mpm', 'marker_postures': 10, 'marker_spacing': 1.5,
-             'suggestions': 8, 'suggestion_cost_factor': 2.0}
+             'strategy': 'mpm', 'cost': 'contact', 'sigma_deg': 0.0, 'marker_postures': 10,
+             'marker_spacing': 1.5, 'suggestions': 8, 'suggestion_cost_factor': 2.0}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
 
 
@@ -109,11 +114,13 @@ def test_suggest_publishes_postures_poses_nominal_and_local_maximum(ros):
     base_poses = Collector(client.node, PoseArray, '/posture_suggester/posture_base_poses')
     nominal = Collector(client.node, JointState, '/posture_suggester/nominal')
     maximum = Collector(client.node, JointState, '/posture_suggester/local_maximum')
+    assert all(r.successful for r in client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                           max_postures=3))
     before = client.postures.count()
     response, doc = client.suggest()
     assert response.success, doc
     n = doc['postures']
-    assert n >= 1 and doc['distinct'] == n and doc['stop_reason'] == 'budget'
+    assert n == 3 and doc['distinct'] == n and doc['stop_reason'] == 'max_postures'
     assert doc['costs'] == sorted(doc['costs']) and doc['best_cost'] == doc['costs'][0]
     # What holding each posture takes: both feet push, the centre of pressure in each sole.
     assert len(doc['loads']) == n
@@ -157,8 +164,13 @@ def test_suggest_publishes_postures_poses_nominal_and_local_maximum(ros):
                                                                    rel=1e-4)
     maximum_msg = maximum.wait(1)
     assert len(maximum_msg.position) == len(robot.joint_names)
-    # The local maximum of the torque cost is at least as costly as where it started.
-    assert sum(t * t for t in maximum_msg.effort) >= doc['nominal_cost'] * (1 - 1e-6)
+    maximum_cost = sum(t * t for t in maximum_msg.effort)
+    assert math.isfinite(maximum_cost)
+    # The local maximum of the torque cost is at least as costly as where it started, when
+    # the maximization ended on its own: cut by its deadline (a share of the budget, from the
+    # call) it is only a point on the way.
+    if doc['maximization_s'] < RunConfig().maximization_share * doc['budget_s']:
+        assert maximum_cost >= doc['nominal_cost'] * (1 - 1e-6)
 
 
 def displayed(messages: list[MarkerArray]) -> dict[tuple[str, int], Marker]:
@@ -193,7 +205,9 @@ def test_posture_markers_are_replaced_on_every_result(ros):
     client = ros.client
     markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
     n_geoms = ros.node.robot().visual_model.ngeoms
-    assert client.set_parameters(marker_postures=3, time_budget=1.5)[0].successful
+    results = client.set_parameters(marker_postures=3, time_budget=LONG_BUDGET_S,
+                                    max_postures=3)
+    assert all(r.successful for r in results)
     start = markers.count()
     response, doc = client.suggest()
     assert response.success, doc
@@ -211,7 +225,7 @@ def test_posture_markers_are_replaced_on_every_result(ros):
     assert any(m.ns == 'status' and m.text.startswith(f'{doc["postures"]} postures')
                for m in final.markers)
     # A smaller result: nothing of the first stays on a display.
-    results = client.set_parameters(max_postures=1, time_budget=2.0)
+    results = client.set_parameters(max_postures=1)
     assert all(r.successful for r in results)
     start = markers.count()
     response, doc = client.suggest()
@@ -224,6 +238,8 @@ def test_posture_markers_are_replaced_on_every_result(ros):
 
 
 def test_late_joiner_receives_the_last_result(ros):
+    assert all(r.successful for r in ros.client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                               max_postures=2))
     response, doc = ros.client.suggest()
     assert response.success, doc
     late = Collector(ros.client.node, JointTrajectory, '/posture_suggester/postures')
@@ -260,19 +276,26 @@ def test_second_call_is_busy_and_cancel_returns_what_was_found(ros):
     before = client.postures.count()
     started = time.monotonic()
     first = client.call_async('suggest')
-    wait_until(lambda: ros.node.busy, 10.0, 'the request to start')
-    second = client.call('suggest', timeout=30.0)
-    assert not second.success and 'busy' in second.message
-    assert not first.done(), 'the busy answer must not wait for the running request'
-    wait_until(lambda: client.postures.count() > before, 50.0, 'an anytime publication')
-    cancel = client.call('cancel')
-    assert cancel.success, cancel.message
-    response = wait_future(first, 30.0, 'the cancelled request')
-    elapsed = time.monotonic() - started
-    doc = json.loads(response.message)
-    assert response.success and doc['stop_reason'] == 'cancelled' and doc['postures'] >= 1
-    assert elapsed < 55.0, 'cancel must end the request before its budget'
-    assert not ros.node.busy
+    try:
+        wait_until(lambda: ros.node.busy, 10.0, 'the request to start')
+        second = client.call('suggest', timeout=30.0)
+        assert not second.success and 'busy' in second.message
+        assert not first.done(), 'the busy answer must not wait for the running request'
+        wait_until(lambda: client.postures.count() > before, 50.0, 'an anytime publication')
+        cancel = client.call('cancel')
+        assert cancel.success, cancel.message
+        response = wait_future(first, 30.0, 'the cancelled request')
+        elapsed = time.monotonic() - started
+        doc = json.loads(response.message)
+        assert response.success and doc['stop_reason'] == 'cancelled' and doc['postures'] >= 1
+        assert elapsed < 55.0, 'cancel must end the request before its budget'
+        assert not ros.node.busy
+    finally:
+        # A failure above must not leave the 60-s request running: later tests would be busy.
+        if not first.done():
+            wait_until(lambda: ros.node.busy or first.done(), 10.0, 'the request to start')
+            client.call('cancel')
+        wait_until(lambda: first.done() and not ros.node.busy, 30.0, 'the request to end')
 
 
 def test_cancel_without_a_request_fails(ros):
@@ -349,7 +372,7 @@ def test_obstacles_are_used_and_deleted_by_ns_and_id(ros):
     ros.markers(marker('table', 0), marker('table', 1, type_=Marker.SPHERE),
                 marker('wall', 0, type_=Marker.CYLINDER, position=(0.0, 1.5, 0.5)))
     response, doc = ros.client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
     assert doc['obstacles'] == ['table/0', 'table/1', 'wall/0']
     ros.markers(marker('table', 1, action=Marker.DELETE))
     ros.markers(marker('wall', action=Marker.DELETEALL))
@@ -370,7 +393,7 @@ def test_obstacle_in_the_nominal_posture_is_named_then_deleted(ros):
     assert [m.ns for m in ghosts.markers[1:]] == ['status'], 'no ghost of an old result'
     ros.markers(marker('ns', 3, action=Marker.DELETE))
     response, doc = client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
 
 
 @pytest.mark.parametrize('name, value, reason', [
@@ -400,12 +423,12 @@ def test_bad_parameter_values_are_refused_with_a_reason(ros, name, value, reason
 
 
 def test_parameter_changes_take_effect(ros):
-    results = ros.client.set_parameters(strategy='nominal', time_budget=0.6, max_postures=1,
-                                        cost='gravity', sigma_deg=10.0)
+    results = ros.client.set_parameters(strategy='nominal', time_budget=LONG_BUDGET_S,
+                                        max_postures=1, cost='gravity', sigma_deg=10.0)
     assert all(r.successful for r in results), [r.reason for r in results]
     response, doc = ros.client.suggest()
     assert response.success, doc
-    assert doc['strategy'] == 'nominal' and doc['budget_s'] == 0.6
+    assert doc['strategy'] == 'nominal' and doc['budget_s'] == LONG_BUDGET_S
     assert doc['postures'] == 1 and doc['stop_reason'] == 'max_postures'
     assert doc['sigma_rad'] == pytest.approx(math.radians(10.0), abs=1e-4)
     assert doc['maximization_s'] is None
@@ -413,11 +436,13 @@ def test_parameter_changes_take_effect(ros):
 
 
 def test_auto_runs_in_the_node_and_reports_its_starts_per_strategy(ros):
-    results = ros.client.set_parameters(strategy='auto', time_budget=1.5, max_postures=0)
+    results = ros.client.set_parameters(strategy='auto', time_budget=LONG_BUDGET_S,
+                                        max_postures=2)
     assert all(r.successful for r in results), [r.reason for r in results]
     response, doc = ros.client.suggest()
     assert response.success, doc
-    assert doc['strategy'] == 'auto' and doc['postures'] >= 1
+    assert doc['strategy'] == 'auto' and doc['postures'] == 2
+    assert doc['stop_reason'] == 'max_postures'
     assert set(doc['arm_solves']) == {'mpm', 'nominal', 'uniform'}
     assert sum(doc['arm_solves'].values()) >= doc['local_solves'] >= 1
     # The budget holds the maximization: Max-σ-Min's arm made the first start.
@@ -461,14 +486,15 @@ def test_random_and_malformed_inputs_never_break_the_node(ros):
     wait_until(lambda: ('sentinel', 0) in ros.node.obstacles(), 20.0, 'the last MarkerArray')
     ros.reset()
     response, doc = client.suggest()
-    assert response.success, doc
+    assert served(response, doc), doc
 
 
 def test_robot_description_topic(harness):
     """A second node (namespace rd) that takes its URDF from robot_description."""
     context = harness.context
     node = PostureSuggester(context=context, namespace='rd', parameter_overrides=[
-        Parameter('use_robot_description', value=True), Parameter('time_budget', value=2.0),
+        Parameter('use_robot_description', value=True),
+        Parameter('time_budget', value=LONG_BUDGET_S),
         Parameter('max_postures', value=1), Parameter('workers', value=1)])
     client = Client(context, target='/rd/posture_suggester', topic_prefix='/rd/',
                     name='rd_client')
@@ -515,7 +541,8 @@ def test_raw_garbage_does_not_leak_into_results(ros):
     ros.client.marker_pub.publish(serialize_message(MarkerArray())[:5])
     ros.wait_processed('obstacles', 1, before)
     response, doc = ros.client.suggest()
-    assert response.success and any('cannot deserialize' in w for w in doc['input_warnings'])
+    assert served(response, doc), doc
+    assert any('cannot deserialize' in w for w in doc['input_warnings'])
 
 
 # -- ~/suggestions, ~/summary, ~/status, ~/explore_from ------------------------------------
@@ -525,6 +552,8 @@ def test_suggestions_are_entries_of_postures_and_the_summary_describes_them(ros)
     client = ros.client
     base_poses = Collector(client.node, PoseArray, '/posture_suggester/suggestion_base_poses')
     all_poses = Collector(client.node, PoseArray, '/posture_suggester/posture_base_poses')
+    assert all(r.successful for r in client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                           max_postures=10))
     response, doc = client.suggest()
     assert response.success, doc
     summary = client.summary_of_run(doc['run'])
@@ -573,7 +602,8 @@ def test_suggestions_are_entries_of_postures_and_the_summary_describes_them(ros)
 
 
 def test_suggestion_count_and_band_are_parameters(ros):
-    assert all(r.successful for r in ros.client.set_parameters(suggestions=2))
+    assert all(r.successful for r in ros.client.set_parameters(
+        suggestions=2, time_budget=LONG_BUDGET_S, max_postures=6))
     response, doc = ros.client.suggest()
     assert response.success, doc
     # k, or every posture inside the cost band when fewer are (the rule in core/selection.py).
@@ -658,5 +688,8 @@ def test_status_reports_progress_then_the_outcome(ros):
     states = [json.loads(m.data) for _, m in status.since(before)]
     mine = [s for s in states if s.get('run') == doc['run']]
     assert mine[0]['state'] == 'running' and mine[0]['budget_s'] == BUDGET_S
-    assert mine[-1]['state'] == 'idle' and f"{doc['postures']} postures" in mine[-1]['text']
+    # No cap on postures: the budget ends the run, whatever it found.
+    assert doc['stop_reason'] == 'budget'
+    found = f"{doc['postures']} postures" if doc['postures'] else 'no feasible posture'
+    assert mine[-1]['state'] == 'idle' and found in mine[-1]['text']
     assert mine[-1]['suggestions'] == len(doc['suggestions'])

@@ -19,9 +19,13 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
+from mpm_ros.core.search import GRACE_S
 from mpm_ros.tools.soak import children_of
 
 STARTUP_TIMEOUT_S = 30.0
+BUDGET_S = 1.5  # the module node's
+# Requests that need postures: a budget no machine runs out of, capped so they end early.
+LONG_BUDGET_S = 10.0
 
 
 def alive(pid: int) -> bool:
@@ -70,28 +74,34 @@ class NodeProcess:
 
 @pytest.fixture(scope='module')
 def node_process():
-    node = NodeProcess('proc', workers=2, time_budget=1.5, seed=5)
+    node = NodeProcess('proc', workers=2, time_budget=BUDGET_S, seed=5)
     yield node
     node.close()
 
 
 def test_request_across_processes_with_two_workers(node_process):
     client = node_process.client
-    client.publish_markers(marker('table', 4, position=(0.6, 0.0, 0.4),
-                                  scale=(0.3, 0.8, 0.05)))
-    # The obstacle and the request travel on different entities: ask until the node has it.
-    for _ in range(20):
-        response, doc = client.suggest()
-        if doc.get('obstacles') == ['table/4']:
-            break
-        time.sleep(0.2)
-    assert response.success, doc
-    assert doc['obstacles'] == ['table/4'] and doc['workers'] == 2
-    assert doc['worker_failures'] == 0 and doc['postures'] >= 1
-    late = Collector(client.node, JointTrajectory, f'{client.target}/postures')
-    message = late.wait(1, timeout=15.0)
-    assert len(message.points) == doc['postures']
-    assert len(message.points[0].positions) == 28
+    results = client.set_parameters(time_budget=LONG_BUDGET_S, max_postures=2)
+    assert all(r.successful for r in results)
+    try:
+        client.publish_markers(marker('table', 4, position=(0.6, 0.0, 0.4),
+                                      scale=(0.3, 0.8, 0.05)))
+        # The obstacle and the request travel on different entities: ask until the node has it.
+        for _ in range(20):
+            response, doc = client.suggest()
+            if doc.get('obstacles') == ['table/4']:
+                break
+            time.sleep(0.2)
+        assert response.success, doc
+        assert doc['obstacles'] == ['table/4'] and doc['workers'] == 2
+        assert doc['worker_failures'] == 0 and doc['postures'] >= 1
+        late = Collector(client.node, JointTrajectory, f'{client.target}/postures')
+        message = late.wait(1, timeout=15.0)
+        assert len(message.points) == doc['postures']
+        assert len(message.points[0].positions) == 28
+    finally:
+        results = client.set_parameters(time_budget=BUDGET_S, max_postures=0)
+        assert all(r.successful for r in results)
 
 
 def test_absurd_messages_are_refused_unread_and_the_node_keeps_serving(node_process):
@@ -194,7 +204,8 @@ def worker_processes(pid: int) -> list[int]:
 def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
     client = node_process.client
     pid = node_process.process.pid
-    budget = 3.0
+    # No posture cap: the run lasts its whole budget, so the kill lands inside it.
+    budget = 8.0
     assert client.set_parameters(time_budget=budget)[0].successful
     try:
         wait_until(lambda: len(worker_processes(pid)) == 1, 20.0, 'the worker process')
@@ -204,22 +215,26 @@ def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
         future = client.call_async('suggest')
         # The maximization takes up to half the budget; the worker solves after it.
         wait_until(lambda: client.postures.count() > before, 20.0, 'a first posture')
-        time.sleep(max(0.0, started + 0.6 * budget - time.monotonic()))
+        time.sleep(max(0.0, started + 0.5 * budget - time.monotonic()))
+        assert not future.done(), 'the run ended before the worker was killed: nothing tested'
         os.kill(victim, signal.SIGKILL)
         wait_until(future.done, budget + 20.0, 'the answer after the worker was killed')
         took = time.monotonic() - started
         doc = json.loads(future.result().message)
         assert future.result().success, doc
         assert doc['worker_failures'] == 1 and doc['postures'] >= 1, doc
-        # Within its budget, with slack for problem building and DDS on a shared machine.
-        assert took < budget + 2.0, took
+        # The dead worker does not hold the run past its deadline (and the grace for solves in
+        # flight): generous slack for problem building and DDS on a shared machine.
+        assert took < budget + GRACE_S + 2.0, took
+        assert client.set_parameters(max_postures=2)[0].successful  # postures, soon
         response, doc = client.suggest()
         assert response.success and doc['worker_failures'] == 0 and doc['workers'] == 2, doc
         workers = worker_processes(pid)
         assert len(workers) == 1 and workers != [victim], 'the pool is full again'
         print(f'request with a killed worker answered in {took:.2f} s (budget {budget} s)')
     finally:
-        assert client.set_parameters(time_budget=1.5)[0].successful
+        results = client.set_parameters(time_budget=BUDGET_S, max_postures=0)
+        assert all(r.successful for r in results)
 
 
 def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
@@ -256,13 +271,14 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
         busy = [(t, r) for t, r in answers if r is not None and r.message.startswith(
             '{"error":"busy')]
         assert len(ran) == 1 and len(busy) == count - 1, [r.message[:80] for _, r in answers]
-        assert ran[0][1].success
+        # Served: its postures, or none feasible in the budget (not this test's business).
+        assert served(ran[0][1], json.loads(ran[0][1].message)), ran[0][1].message
         # "Immediate": every busy answer came back before the one request ended.
         assert max(t for t, _ in busy) < ran[0][0], (busy, ran)
         response, doc = node_process.client.suggest()
-        assert response.success, doc
+        assert served(response, doc), doc
     finally:
         for n in nodes:
             node_process.executor.remove_node(n)
             n.destroy_node()
-        assert node_process.client.set_parameters(time_budget=1.5)[0].successful
+        assert node_process.client.set_parameters(time_budget=BUDGET_S)[0].successful

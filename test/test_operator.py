@@ -162,8 +162,9 @@ class OperatorHarness(Spinning):
                    f'{fragment!r} in the {key} line (now {self.texts()[key]!r})')
 
     def start_suggester(self) -> RosProcess:
-        process = RosProcess('mpm_ros.ros.node', self.namespace, time_budget=1.0, seed=3,
-                             workers=1)
+        # Long enough to find postures on any machine; the cap ends each run early.
+        process = RosProcess('mpm_ros.ros.node', self.namespace, time_budget=10.0,
+                             max_postures=3, seed=3, workers=1)
         try:
             self.wait_text('status', f'**{self.suggester}**:')
         except AssertionError as exc:

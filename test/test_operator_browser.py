@@ -71,8 +71,9 @@ class System:
     def __init__(self, executable: str) -> None:
         from playwright.sync_api import sync_playwright
 
-        self.suggester = RosProcess('mpm_ros.ros.node', NAMESPACE, time_budget=2.0, seed=7,
-                                    workers=1)
+        # Long enough to find postures with chromium on the cores; the cap ends each run early.
+        self.suggester = RosProcess('mpm_ros.ros.node', NAMESPACE, time_budget=10.0,
+                                    max_postures=4, seed=7, workers=1)
         self.operator = RosProcess('mpm_ros.ros.operator', NAMESPACE, port=0,
                                    suggester=SUGGESTER)
         self.context = rclpy.Context()
