@@ -1,6 +1,7 @@
 """Strategies on the default robot and on plain functions: anytime, budgets, seeds, dedupe."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -58,15 +59,27 @@ def test_same_seed_same_postures_with_a_solve_limit(search):
     config = RunConfig(strategy='nominal', budget_s=30.0, max_solves=4, seed=11)
     first = search.run(SPEC, config)
     second = search.run(SPEC, config)
+    # Reproducible only while the solve limit, not the clock, ends the run.
+    assert first.stop_reason == second.stop_reason == 'max_solves'
     assert [m.cost for m in first.minima] == pytest.approx([m.cost for m in second.minima])
     other = search.run(SPEC, RunConfig(strategy='nominal', budget_s=30.0, max_solves=4, seed=12))
     assert [m.cost for m in other.minima] != pytest.approx([m.cost for m in first.minima])
 
 
-def test_budget_ends_the_run_and_cuts_the_solve_in_flight(search):
-    result = search.run(SPEC, RunConfig(strategy='uniform', budget_s=0.3, seed=0))
-    assert result.stop_reason == 'budget'
-    assert result.stats.elapsed_s < 0.3 + 0.25
+def slow_rosenbrock(x):
+    """Rosenbrock's valley at 3 ms an evaluation: one solve from a corner takes seconds."""
+    time.sleep(0.003)
+    x = np.asarray(x)
+    return float(np.sum(100.0 * (x[1:] - x[:-1] ** 2) ** 2 + (1 - x[:-1]) ** 2))
+
+
+def test_budget_ends_the_run_and_cuts_the_solve_in_flight():
+    # The clock, not the CPU, makes the solve long, so the bound holds on a slow machine too:
+    # an uncut solve would end seconds after the budget, a cut one an iteration after it.
+    spec = FunctionSpec(cost=slow_rosenbrock, lower=(-2.0,) * 6, upper=(2.0,) * 6)
+    result = run_search(spec, RunConfig(strategy='uniform', budget_s=0.3, seed=0))
+    assert result.stop_reason == 'budget' and result.stats.local_solves == 1
+    assert result.stats.elapsed_s < 0.3 + 0.5
 
 
 def test_max_postures_stops_early(search):
