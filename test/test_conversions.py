@@ -17,7 +17,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from mpm_ros.core.errors import ConfigError, InvalidInputError, RobotModelError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import OPTIONS
-from mpm_ros.core.problem import FootLoad, Posture, PostureSpec
+from mpm_ros.core.posture import FootLoad, Posture
+from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.selection import Suggestion
 from mpm_ros.ros.conversions import (

@@ -24,14 +24,13 @@ tolerances are robot independent; every reported cost is in (N·m)².
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 import logging
 import math
 
 import numpy as np
-import numpy.typing as npt
 import pinocchio as pin
 
 from mpm_ros.core.errors import (
@@ -42,10 +41,11 @@ from mpm_ros.core.errors import (
 )
 from mpm_ros.core.kinematics import Kinematics, KinematicsModel
 from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.posture import Feasibility, FootLoad, Posture
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.sqp import Evaluation, Linearization
 from mpm_ros.core.terms.collisions import Collisions, PairState, Pieces, collision_geometry
-from mpm_ros.core.terms.feet import FeetPoses, flat_targets
+from mpm_ros.core.terms.feet import FeetPoses, FeetProjection, flat_targets
 from mpm_ros.core.terms.nominal import NominalCloseness
 from mpm_ros.core.terms.static_torque import (
     COST_MODES,
@@ -67,9 +67,6 @@ from mpm_ros.core.types import (
 
 GRAVITY = 9.81
 LEVER_M = 0.1  # the cost scale is (m g · LEVER_M)²: the torque of the weight on 10 cm
-PROJECTION_TOLERANCE = 1e-10  # ‖h‖∞ of a projection onto the feet (m, rad)
-PROJECTION_ITERATIONS = 30
-PROJECTION_STEP = 0.5  # rad: the longest step of the projection's damped Gauss–Newton
 INFEASIBILITY_SHARE = 0.01  # a violation of 1 % of the weight costs one cost scale
 MARGIN_TOLERANCE = 1e-5  # m: a certified point holds its margins to this (GJK: ~1e-7 m)
 PIECE_CHECK_STEP = 1e-4  # rad: the step that checks a piece found elsewhere still holds
@@ -148,119 +145,6 @@ class ProblemSettings:
 
 
 @dataclass(frozen=True)
-class Feasibility:
-    """The nonlinear check of a final posture (what ``feasible`` means)."""
-
-    feasible: bool
-    within_limits: bool
-    foot_position_errors: tuple[float, float]
-    foot_rotation_errors: tuple[float, float]
-    com_margin: float
-    min_distance: float
-    closest_pair: str
-    holdable: bool = True
-    reason: str = ''
-
-
-@dataclass(frozen=True)
-class FootLoad:
-    """One foot's share of the load in a posture (the cost's wrench distribution).
-
-    Attributes:
-        wrench: force (N) then moment (N·m) in the sole frame.
-        normal_force: f_z, newtons.
-        cop_margin: how far the centre of pressure lies inside the sole (m; negative
-            outside; None when the foot would pull).
-        friction_use: ‖f_t‖ / (μ f_z) (above 1: sliding; None when it pulls).
-
-    """
-
-    wrench: tuple[float, ...]
-    normal_force: float
-    cop_margin: float | None
-    friction_use: float | None
-
-    def to_json(self) -> dict[str, object]:
-        """The JSON object of one foot."""
-        return {'wrench': list(self.wrench), 'normal_force_n': self.normal_force,
-                'cop_margin_m': self.cop_margin, 'friction_use': self.friction_use}
-
-
-@dataclass(frozen=True)
-class Posture:
-    """A posture, as reported to users (JSON, ROS messages).
-
-    Attributes:
-        cost: f(q), (N·m)².
-        joint_names, positions: the joint angles (rad).
-        base_position, base_orientation_xyzw: the floating base in the world.
-        torques: static torques of the actuated joints, N·m.
-        min_distance: smallest signed distance over the checked pairs, m.
-        com_margin: how far the COM projection is inside the support polygon, m.
-        foot_errors: each foot's (position m, rotation rad) error from its target.
-        feasible: the nonlinear check passed (limits, feet, COM, distances, holdable).
-        holdable: a wrench distribution within the contact rows exists (contact mode).
-        feet: each foot's load (empty in the gravity mode).
-        max_torque: the largest |τ_i|, N·m, and ``max_torque_joint`` its joint.
-        effort_ratio: max_i |τ_i| / effort_i over joints with an effort limit (URDF), and
-            ``effort_ratio_joint`` that joint (the one over its limit, when one is).
-        over_effort_limit: some |τ_i| exceeds its URDF effort limit.
-        max_deviation: the largest |q_i − q_nom,i|, rad, and ``max_deviation_joint`` its joint.
-
-    """
-
-    cost: float
-    joint_names: tuple[str, ...]
-    positions: tuple[float, ...]
-    base_position: tuple[float, float, float]
-    base_orientation_xyzw: tuple[float, float, float, float]
-    torques: tuple[float, ...]
-    min_distance: float
-    com_margin: float
-    foot_errors: tuple[tuple[float, float], ...]
-    feasible: bool
-    holdable: bool = True
-    feet: tuple[FootLoad, ...] = ()
-    max_torque: float = 0.0
-    max_torque_joint: str = ''
-    effort_ratio: float | None = None
-    effort_ratio_joint: str = ''
-    over_effort_limit: bool = False
-    max_deviation: float = 0.0
-    max_deviation_joint: str = ''
-
-    @property
-    def foot_normal_forces(self) -> tuple[float, ...]:
-        """Each foot's normal force, N."""
-        return tuple(load.normal_force for load in self.feet)
-
-    @property
-    def cop_margins(self) -> tuple[float | None, ...]:
-        """Each foot's centre-of-pressure margin, m."""
-        return tuple(load.cop_margin for load in self.feet)
-
-    def to_json(self) -> dict[str, object]:
-        """The JSON object of the CLI output (``P`` in the README)."""
-        return {
-            'cost': self.cost, 'joint_names': list(self.joint_names),
-            'positions': list(self.positions), 'base_position': list(self.base_position),
-            'base_orientation_xyzw': list(self.base_orientation_xyzw),
-            'torques': list(self.torques), 'min_distance': self.min_distance,
-            'com_margin': self.com_margin,
-            'foot_errors': [{'position_m': p, 'rotation_rad': r} for p, r in self.foot_errors],
-            'feasible': self.feasible, 'holdable': self.holdable,
-            'feet': [load.to_json() for load in self.feet],
-            'foot_normal_forces_n': list(self.foot_normal_forces),
-            'cop_margins_m': list(self.cop_margins),
-            'max_torque_nm': self.max_torque, 'max_torque_joint': self.max_torque_joint,
-            'effort_ratio': self.effort_ratio, 'effort_ratio_joint': self.effort_ratio_joint,
-            'over_effort_limit': self.over_effort_limit,
-            'max_deviation_rad': self.max_deviation,
-            'max_deviation_joint': self.max_deviation_joint,
-        }
-
-
-@dataclass(frozen=True)
 class _State:
     """What :meth:`PostureProblem.evaluate` keeps for :meth:`PostureProblem.linearize`."""
 
@@ -317,9 +201,6 @@ class PostureProblem:
         self.kinematics = KinematicsModel(self.model, geom_model, feet)
         self.collisions = Collisions(self.model, geom_model, pairs, s.collision_margin,
                                      s.activation_distance, s.probe_band)
-        self._data = self.model.createData()
-        self._chord_jacobian: FloatArray | None = None
-        self._chord_inverses: dict[bytes, FloatArray | None] = {}
         self.joint_lower = robot.lower
         self.joint_upper = robot.upper
         self.lower, self.upper = robot.lower, robot.upper
@@ -328,6 +209,8 @@ class PostureProblem:
         nominal = self.kinematics.at(self.nominal_q, derivatives=True)
         self.foot_targets = flat_targets([nominal.frame_placements[f] for f in feet])
         self.feet = FeetPoses(feet, self.foot_targets)
+        self.projection = FeetProjection(self.model, self.feet, lambda: (self.lower, self.upper),
+                                         self.integrate)
         self.support = SupportPolygon.under_feet(self.foot_targets, robot.config.feet,
                                                  s.com_margin)
         self.support_hull = self.support.hull
@@ -452,108 +335,10 @@ class PostureProblem:
                 near: Linearization | None = None) -> FloatArray | None:
         """X moved onto both feet's targets; None when they cannot be reached.
 
-        Near the feet (the trials of a line search) a chord method: the Jacobian of ``near``
-        (a linearization at a nearby point) serves every iteration, one factorization for all,
-        while it converges fast. Otherwise Levenberg–Marquardt: damped min-norm steps of at
-        most ``PROJECTION_STEP`` rad, a joint at a bound held only when the step pushes it out,
-        each step kept only if it reduces the error (else more damping).
+        :meth:`~mpm_ros.core.terms.feet.FeetProjection.project`, with ``near``'s feet Jacobian
+        (a linearization at a nearby point, e.g. a line search's) for its chord method.
         """
-        q = np.array(x, dtype=float)
-        error = self._feet_error(q)
-        worst = float(np.abs(error).max())
-        if near is not None and math.isfinite(worst):
-            # The trials of one line search share ``near``: so do their factorizations.
-            if self._chord_jacobian is not near.eq_jacobian:
-                self._chord_jacobian, self._chord_inverses = near.eq_jacobian, {}
-            chord = self._feet_step(near.eq_jacobian, q, 0.0, self._chord_inverses)
-            for _ in range(PROJECTION_ITERATIONS):
-                if worst <= PROJECTION_TOLERANCE or chord is None:
-                    break
-                moved = self.integrate(q, chord(error))
-                moved_error = self._feet_error(moved)
-                moved_worst = float(np.abs(moved_error).max())
-                if not moved_worst <= 0.5 * worst:
-                    break
-                q, error, worst = moved, moved_error, moved_worst
-        damping = 1e-9
-        for _ in range(PROJECTION_ITERATIONS):
-            if not math.isfinite(worst):
-                return None
-            if worst <= PROJECTION_TOLERANCE:
-                return q
-            pin.computeJointJacobians(self.model, self._data, q)
-            jacobian = self.feet.linearize_at(self.model, self._data)
-            while damping < 1e3:
-                step = self._feet_step(jacobian, q, damping)
-                if step is None:
-                    return None
-                move = step(error)
-                longest = float(np.abs(move).max())
-                if longest > PROJECTION_STEP:
-                    move *= PROJECTION_STEP / longest
-                moved = self.integrate(q, move)
-                moved_error = self._feet_error(moved)
-                moved_worst = float(np.abs(moved_error).max())
-                if moved_worst < worst:
-                    q, error, worst = moved, moved_error, moved_worst
-                    damping = max(1e-9, 0.1 * damping)
-                    break
-                damping *= 10.0
-            else:
-                return None
-        return q if worst <= PROJECTION_TOLERANCE else None
-
-    def _feet_error(self, q: FloatArray) -> FloatArray:
-        """The feet rows h(q): both feet's log6 errors (forward kinematics of the feet only)."""
-        model, data = self.model, self._data
-        pin.forwardKinematics(model, data, q)
-        return np.concatenate([
-            np.asarray(pin.log6(target.actInv(pin.updateFramePlacement(model, data, frame)))
-                       .vector) for frame, target in zip(self.feet.frames, self.feet.targets)])
-
-    def _feet_step(self, jacobian: FloatArray, q: FloatArray, damping: float,
-                   inverses: dict[bytes, FloatArray | None] | None = None,
-                   ) -> Callable[[FloatArray], FloatArray] | None:
-        """The map h ↦ −Jᵀ(JJᵀ + δI)⁻¹h (δ = ``damping``), None when JJᵀ + δI is singular.
-
-        A joint at a bound is held when the step would push it beyond (the step is then
-        formed again without it). ``inverses`` keeps the damped pseudo-inverses of this
-        Jacobian by the set of free coordinates, for reuse.
-        """
-        joints = q[BASE_NQ:]
-        base = np.zeros(BASE_NV, dtype=bool)
-        at_lower = np.concatenate([base, joints <= self.lower])
-        at_upper = np.concatenate([base, joints >= self.upper])
-        known = {} if inverses is None else inverses
-
-        def inverse(free: npt.NDArray[np.bool_]) -> FloatArray | None:
-            key = free.tobytes()
-            if key not in known:
-                rows = jacobian[:, free]
-                try:
-                    known[key] = np.asarray(rows.T @ np.linalg.inv(
-                        rows @ rows.T + damping * np.eye(rows.shape[0])))
-                except np.linalg.LinAlgError:
-                    known[key] = None
-            return known[key]
-
-        full = inverse(np.ones(self.tangent_dim, dtype=bool))
-        if full is None:
-            return None
-        full_inverse: FloatArray = full
-
-        def step(error: FloatArray) -> FloatArray:
-            move = -full_inverse @ error
-            pushed = (at_lower & (move < 0.0)) | (at_upper & (move > 0.0))
-            if not pushed.any():
-                return np.asarray(move)
-            free = ~pushed
-            reduced = inverse(free)
-            held = np.zeros(self.tangent_dim)
-            if reduced is not None:
-                held[free] = -reduced @ error
-            return held
-        return step
+        return self.projection.project(x, None if near is None else near.eq_jacobian)
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x: scaled cost, feet errors, COM edges and near pairs as groups."""
@@ -926,5 +711,4 @@ class PostureSpec:
                               self.settings)
 
 
-__all__ = ['Feasibility', 'FootLoad', 'GRAVITY', 'Posture', 'PostureProblem', 'PostureSpec',
-           'ProblemSettings']
+__all__ = ['GRAVITY', 'PostureProblem', 'PostureSpec', 'ProblemSettings']

@@ -3,7 +3,7 @@
 Keys: ``strategy, seed, sigma_rad, cost_mode, nominal_weight, com_margin_required,
 collision_margin_required, stop_reason, explore_from, stats, nominal, local_maximum, postures,
 warnings``. ``stats`` holds every :class:`~mpm_ros.core.search.RunStats` field. A posture is
-:meth:`~mpm_ros.core.problem.Posture.to_json` plus, for minima, ``isolated``, ``hits``,
+:meth:`~mpm_ros.core.posture.Posture.to_json` plus, for minima, ``isolated``, ``hits``,
 ``flat_directions``, ``kkt_residual`` and ``min_curvature`` (their certificate), and for the
 local maximum ``certified`` and ``kkt_residual``.
 """

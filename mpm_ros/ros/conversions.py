@@ -40,7 +40,8 @@ from mpm_ros.core.errors import InvalidInputError, MpmError, RobotModelError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import problem_settings
-from mpm_ros.core.problem import Posture, PostureSpec
+from mpm_ros.core.posture import Posture
+from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
 from mpm_ros.core.search import RunResult
 from mpm_ros.core.selection import Suggestion

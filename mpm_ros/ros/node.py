@@ -55,7 +55,8 @@ from mpm_ros.core.errors import InvalidInputError, MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_settings, run_config
-from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec
+from mpm_ros.core.posture import Posture
+from mpm_ros.core.problem import PostureProblem, PostureSpec
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.selection import (

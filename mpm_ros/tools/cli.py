@@ -20,7 +20,8 @@ from mpm_ros.core.errors import MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
 from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
-from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec
+from mpm_ros.core.posture import Posture
+from mpm_ros.core.problem import PostureProblem, PostureSpec
 from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.selection import SelectionRule, Suggestion, select_minima

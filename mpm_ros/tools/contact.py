@@ -28,7 +28,8 @@ import time
 
 import numpy as np
 
-from mpm_ros.core.problem import Posture, PostureProblem, PostureSpec, ProblemSettings
+from mpm_ros.core.posture import Posture
+from mpm_ros.core.problem import PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, Search
 from mpm_ros.core.terms.static_torque import COST_MODES, CostMode

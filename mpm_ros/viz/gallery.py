@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from mpm_ros.core.problem import Posture, PostureProblem
+from mpm_ros.core.posture import Posture
+from mpm_ros.core.problem import PostureProblem
 from mpm_ros.core.search import RunResult
 from mpm_ros.core.types import BASE_NQ, BASE_ORIENTATION, BASE_POSITION, FloatArray
 from mpm_ros.viz.grid import render_postures
