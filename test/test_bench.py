@@ -63,6 +63,9 @@ def test_tiny_sweep_rows_resume_and_plots(client: Client, tmp_path: Path,
             # No closeness term: the best cost is its torques' Σ τ².
             assert float(row['best_torque_cost']) == pytest.approx(float(row['best_cost']))
             assert 0 < float(row['best_max_deviation']) <= float(row['best_nominal_distance'])
+            # The cheapest posture is always suggested: the farthest suggestion is no closer.
+            assert float(row['suggestions_nominal_distance']) >= \
+                float(row['best_nominal_distance']) - 1e-12
             assert 1 <= float(row['mean_hits']) <= int(row['max_hits'])
         else:
             assert math.isnan(float(row['best_cost']))

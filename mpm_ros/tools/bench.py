@@ -45,6 +45,7 @@ from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, RunResult, Search
+from mpm_ros.core.selection import SelectionRule, select_minima
 from mpm_ros.core.strategies import LOCAL_SOLVERS, PAPER_STRATEGIES, STRATEGIES
 
 SCENARIOS: tuple[str, ...] = ('S1', 'S2')
@@ -60,7 +61,8 @@ GROUP_FIELDS: tuple[str, ...] = tuple(f'groups_{r:g}' for r in GROUP_RADII)
 RESULT_FIELDS: tuple[str, ...] = (
     'local_solves', 'converged', 'feasible', 'certified', 'distinct', 'isolated', 'flat',
     'success', 'best_cost', 'mean_cost', 'median_cost', 'best_torque_cost',
-    'best_nominal_distance', 'best_max_deviation', 'mean_hits', 'max_hits', *GROUP_FIELDS,
+    'best_nominal_distance', 'best_max_deviation', 'suggestions_nominal_distance', 'mean_hits',
+    'max_hits', *GROUP_FIELDS,
     'time_to_first_s', 'maximization_s', 'elapsed_s', 'pairwise_distance', 'nominal_distance',
     'dropped', 'stop_reason', 'arm_solves', 'nominal_weight', 'load1', 'worker', 'engine',
     'error')
@@ -278,12 +280,21 @@ def parse_arm_solves(text: str) -> dict[str, int]:
 
 def record(task: Task, result: RunResult, nominal: np.ndarray, engine: str,
            problem: Any = None) -> dict[str, Any]:
-    """The CSV row of one finished run (``problem``: the torques and joints of the best)."""
+    """The CSV row of one finished run.
+
+    ``problem`` gives the torques of the best posture and the nominal's cost, from which the
+    run's k suggestions are chosen as the node would (``suggestions_nominal_distance``: the
+    largest joint-space distance of one of them to the nominal, rad).
+    """
     s = result.stats
     costs = [m.cost for m in result.minima]
     points = [np.asarray(m.coordinates) for m in result.minima]  # by increasing cost
     pairwise, to_nominal = diversity(points, nominal)
-    best_torque = best_distance = best_deviation = math.nan
+    best_torque = best_distance = best_deviation = suggestions_distance = math.nan
+    if result.minima and problem is not None and hasattr(problem, 'cost'):
+        rule = SelectionRule.for_nominal(problem.cost(result.nominal_x))
+        suggestions_distance = max(float(np.linalg.norm(points[chosen.index] - nominal))
+                                   for chosen in select_minima(result.minima, rule))
     if result.minima:
         best = result.minima[0]
         best_distance = float(np.linalg.norm(points[0] - nominal))
@@ -303,6 +314,7 @@ def record(task: Task, result: RunResult, nominal: np.ndarray, engine: str,
         'median_cost': statistics.median(costs) if costs else math.nan,
         'best_torque_cost': best_torque, 'best_nominal_distance': best_distance,
         'best_max_deviation': best_deviation,
+        'suggestions_nominal_distance': suggestions_distance,
         'mean_hits': statistics.fmean(hits) if hits else math.nan,
         'max_hits': max(hits) if hits else 0,
         'time_to_first_s': s.time_to_first_s if s.time_to_first_s is not None else math.nan,
@@ -601,6 +613,7 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     'median_feasible', 'mean_hits', 'max_hits',
     *(f'median_{name}' for name in GROUP_FIELDS),
     'mean_best_torque_cost', 'median_best_nominal_distance', 'median_best_max_deviation',
+    'median_suggestions_nominal_distance',
     'median_time_to_first_s', 'median_maximization_s', 'median_pairwise_distance',
     'median_nominal_distance', 'distinct_per_s', 'median_load1',
     *(f'share_{arm}' for arm in ARMS))
@@ -652,6 +665,7 @@ def summarize(rows: Sequence[dict[str, str]]) -> list[dict[str, Any]]:
             'mean_best_torque_cost': _mean(col('best_torque_cost')),
             'median_best_nominal_distance': _median(col('best_nominal_distance')),
             'median_best_max_deviation': _median(col('best_max_deviation')),
+            'median_suggestions_nominal_distance': _median(col('suggestions_nominal_distance')),
             'median_time_to_first_s': _median(col('time_to_first_s')),
             'median_maximization_s': _median(col('maximization_s')),
             'median_pairwise_distance': _median(col('pairwise_distance')),
@@ -876,14 +890,16 @@ def markdown_tables(summary: Sequence[dict[str, Any]], speed: Sequence[dict[str,
                 f"{_fmt(s['median_time_to_first_s'])} |")
     lines += ['', '### The best posture of each run: torques and distance to the nominal', '',
               '| scenario | strategy | solver | budget s | mean best cost | mean best Σ τ² | '
-              'median distance to nominal rad | median largest joint change rad |',
-              '|---|---|---|---|---|---|---|---|']
+              'median distance to nominal rad | median largest joint change rad | '
+              'suggestions: median of the farthest from nominal rad |',
+              '|---|---|---|---|---|---|---|---|---|']
     for s in summary:
         lines.append(
             f"| {s['scenario']} | {s['strategy']} | {s['solver']} | {s['budget_s']:g} | "
             f"{_fmt(s['mean_best_cost'], 1)} | {_fmt(s['mean_best_torque_cost'], 1)} | "
             f"{_fmt(s['median_best_nominal_distance'])} | "
-            f"{_fmt(s['median_best_max_deviation'])} |")
+            f"{_fmt(s['median_best_max_deviation'])} | "
+            f"{_fmt(s['median_suggestions_nominal_distance'])} |")
     if speed:
         lines += ['', '### Speed (medians over the repeats)', '',
                   '| scenario | strategy | workers | repeats | local solves/s | feasible/s | '
