@@ -161,6 +161,17 @@ def test_minimum_panels_say_what_holding_them_takes(run_result):
     assert margin > 0.0 and use <= 1.0 + 1e-6 and posture.max_deviation > 0.0
 
 
+def test_a_posture_over_an_effort_limit_says_which_joint_first(run_result):
+    problem, result = run_result
+    posture = problem.posture(result.minima[0].x)
+    over = replace(posture, over_effort_limit=True, effort_ratio=1.36,
+                   effort_ratio_joint='rl_ankle_roll')
+    flag, loads, holding = load_note(over).split('\n')
+    assert flag == 'OVER THE EFFORT LIMIT of rl_ankle_roll (136%)'
+    assert loads.startswith('max |τ| ') and holding.startswith('CoP ≥ ')
+    assert 'OVER' not in load_note(posture)
+
+
 def test_labels():
     assert cost_label('#1', 3514.2) == '#1  3514 (N·m)²'
     assert cost_label('#2', 3514.2, 7000.0) == '#2  3514 (N·m)²\n50% of the nominal cost'

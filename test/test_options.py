@@ -47,6 +47,14 @@ def test_the_node_docs_list_every_parameter_with_its_default():
     names_and_default = [(re.findall(r'`(\w+)`', row[0]), row[1]) for row in rows]
     assert {n for names, _ in names_and_default for n in names} == set(PARAMETERS)
     for names, shown in names_and_default:
-        default = PARAMETERS[names[0]].parameter_default
-        if len(names) == 1 and type(default) in (int, float):
-            assert float(shown.split()[0]) == default, names[0]
+        defaults = [PARAMETERS[name].parameter_default for name in names]
+        # A row may list several parameters with their defaults in order ('0.01, 0.02 m').
+        values = shown.replace(',', ' ').split()[:len(names)] if len(names) > 1 else \
+            [shown.split()[0]]
+        for name, default, value in zip(names, defaults, values):
+            if isinstance(default, bool):
+                assert value == str(default).lower(), name
+            elif isinstance(default, (int, float)):
+                assert float(value) == default, name
+            elif default:  # a path or name; '' is shown as a description
+                assert value == default or name == 'robot_config', name

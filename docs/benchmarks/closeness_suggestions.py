@@ -31,6 +31,9 @@ for weight in [float(arg) for arg in sys.argv[1:]]:
         for seed in (1, 2, 3):
             run = search.run(spec, RunConfig(strategy=strategy, budget_s=4.0, seed=seed,
                                              workers=1))
+            if not run.minima:
+                print(f'w={weight:g} {strategy} seed {seed}: no minimum in 4 s')
+                continue
             suggested = select_minima(run.minima, rule)
             distances = [np.linalg.norm(run.minima[s.index].coordinates - nominal)
                          for s in suggested]

@@ -32,8 +32,11 @@ for suggestion in select_minima(first.minima, rule)[1:4]:
         sigma = None if sigma_deg is None else math.radians(sigma_deg)
         run = search.run(spec, RunConfig(strategy=strategy, sigma=sigma, budget_s=3.0, seed=2,
                                          workers=1, explore_from=centre))
-        distances = np.array([np.linalg.norm(m.coordinates - chosen) for m in run.minima])
         from_centre = np.linalg.norm(problem.coordinates(run.centre_x) - chosen)
+        if not run.minima:
+            print(f'suggestion {suggestion.index + 1}: {strategy}: no minimum in 3 s')
+            continue
+        distances = np.array([np.linalg.norm(m.coordinates - chosen) for m in run.minima])
         print(f'suggestion {suggestion.index + 1} (cost {suggestion.cost:.0f}): {strategy} '
               f'σ {sigma_deg or 5:g}°: centre {from_centre:.2f} rad away, '
               f'{len(run.minima)} minima at {distances.min():.2f}–{distances.max():.2f} rad '

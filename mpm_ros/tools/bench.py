@@ -106,9 +106,10 @@ class Preset:
     nominal_weight: float = 0.0
 
 
-# The closeness weight of the 'closeness' preset: in its sweep on S1 the k = 8 suggestions of
-# nominal sampling, uniform sampling (from 1 s) and auto lay within 0.8 rad (joint-space
-# distance) of the nominal; at 1000 they reached 1.95 rad (docs/benchmarks.md).
+# The closeness weight of the 'closeness' preset: in its sweep on S1 the median run's farthest
+# of the k = 8 suggestions lay within 0.8 rad (joint-space distance) of the nominal for nominal
+# sampling, auto and (from 1 s) uniform sampling; at 1000 it reached 1.95 rad
+# (docs/benchmarks.md).
 CLOSENESS_WEIGHT = 1500.0
 # Budgets: a certified local solve of WAREC-1 takes about 0.2–0.5 s on one core and the
 # maximization 0.3–2 s, so 0.25 s barely fits one solve and 20 s holds 40–100.

@@ -46,17 +46,19 @@ def cost_label(title: str, cost: float, nominal_cost: float | None = None,
 
 
 def load_note(posture: Posture) -> str:
-    """What holding a posture takes, two lines.
+    """What holding a posture takes, two lines (three over an effort limit).
 
     The largest torque, its share of the effort limits and the feet's shares of the load; then
     the smallest centre-of-pressure margin inside a sole (mm), the largest friction use
-    (‖f_t‖ / μ f_z) and the largest joint change from the nominal (rad).
+    (‖f_t‖ / μ f_z) and the largest joint change from the nominal (rad); first, over a limit,
+    which joint and by how much.
     """
     torque = f'max |τ| {posture.max_torque:.0f} N·m'
     if posture.effort_ratio is not None:
         torque += f' (≤ {posture.effort_ratio:.0%} of limits)'
     if posture.over_effort_limit:
-        torque += f' OVER THE LIMIT of {posture.effort_ratio_joint}'
+        torque = (f'OVER THE EFFORT LIMIT of {posture.effort_ratio_joint} '
+                  f'({posture.effort_ratio:.0%})\n{torque}')
     forces = [f.normal_force for f in posture.feet]
     total = sum(forces)
     if len(forces) >= 2 and total > 0.0:

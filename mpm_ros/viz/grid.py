@@ -34,7 +34,7 @@ PANEL_HEIGHT_PX = 400
 DPI = 100
 TITLE_PX = 44
 # Each label line after the first two takes this much more of the panel's top.
-LABEL_LINE_PX = 12
+LABEL_LINE_PX = 16
 SUPPORT_RGBA = (0.20, 0.65, 0.25, 0.45)
 GROUND_RGB = (0.90, 0.90, 0.88)
 REFERENCE_BACKGROUNDS = ((0.91, 0.95, 1.0), (1.0, 0.93, 0.91))
