@@ -158,7 +158,13 @@ class Allocator:
             return 1.0 - (1.0 - chance) ** starts
         pooled = [v for r in self.arms.values() for v in r.values]
         mean0 = statistics.fmean(pooled)
-        spread0 = statistics.pstdev(pooled) if len(pooled) >= 2 else PRIOR_SPREAD
+        # The prior spread is the spread within arms (each value about its own arm's mean):
+        # the gaps between arms are what the means model, and counting them in every arm's
+        # spread would make a weak arm's lower tail look like a strong one's.
+        deviations = [v - statistics.fmean(r.values) for r in self.arms.values()
+                      if len(r.values) >= 2 for v in r.values]
+        spread0 = math.sqrt(statistics.fmean(d * d for d in deviations)) if deviations \
+            else PRIOR_SPREAD
         spread0 = max(spread0, MIN_SPREAD)
         count = len(record.values)
         mean = (sum(record.values) + PRIOR_WEIGHT * mean0) / (count + PRIOR_WEIGHT)
