@@ -79,6 +79,22 @@ def test_the_arm_with_the_cheaper_minima_gets_the_starts():
                      for i in range(200)]
 
 
+def test_an_untried_arm_is_not_made_attractive_by_the_gap_between_two_tried_ones():
+    # Max-σ-Min's minima cost ~10, nominal sampling's ~400 (asinh units 3.7 apart), each arm
+    # tight about its own mean. The untried uniform arm takes the pooled mean and the spread
+    # *within* arms: its tail does not reach Max-σ-Min's. (Pooling the spread of all four
+    # values, about 1.9, made its value 0.998 against Max-σ-Min's 1.34: tried at once.)
+    allocator = Allocator(cost_resolution=1e-3)
+    allocator.maximization_done(30)
+    feed(allocator, 'mpm', [10.0, 12.0])
+    feed(allocator, 'nominal', [400.0, 480.0])
+    horizon = 20 * WORK
+    values = {arm: allocator.value(arm, horizon) for arm in ARMS}
+    assert values['uniform'] < 0.01 * values['mpm']
+    assert values['nominal'] < 0.01 * values['mpm']
+    assert allocator.choose(horizon) == 'mpm'
+
+
 def test_before_any_minimum_the_arm_that_certifies_most_often():
     allocator = Allocator(cost_resolution=0.02)
     feed(allocator, 'nominal', [None, None, None])

@@ -91,7 +91,9 @@ class Allocator:
        below try it when it could pay.
     2. **Then, Thompson sampling on each arm's value.** Each arm a has, from its own finished
        starts, shrunk towards the pooled figures of all arms by :data:`PRIOR_WEIGHT`
-       pseudo-observations: the chance p_a that a start ends at a certified minimum (a draw
+       pseudo-observations (the mean of every arm's transformed costs; the spread *within*
+       arms, each cost about its own arm's mean, so that the gap between two arms does not
+       widen the tails of both): the chance p_a that a start ends at a certified minimum (a draw
        from Beta(certified + 1, failed + 1)), the mean work w_a of a start, and a normal model
        N(μ_a, s_a²) of the transformed cost y = asinh(f / ε_f) of its certified minima (≈ log f
        for costs far above the cost resolution ε_f: improvements count as ratios), μ_a drawn
