@@ -255,11 +255,12 @@ def test_postures_republished_as_minima_arrive(ros):
     before = client.postures.count()
     response, doc = client.suggest()
     assert response.success, doc
-    wait_until(lambda: client.postures.count() >= before + 1
+    # At least one anytime publication (the first minimum) precedes the final one: wait for
+    # both, since an anytime message of the final size may arrive before the final one.
+    wait_until(lambda: client.postures.count() >= before + 2
                and len(client.postures.last().points) == doc['postures'], 10.0,
-               'the final publication')
+               'an anytime publication and the final one')
     received = [msg for _, msg in client.postures.since(before)]
-    # At least one anytime publication (the first minimum) precedes the final one.
     assert len(received) >= 2
     sizes = [len(m.points) for m in received]
     assert sizes == sorted(sizes) and 1 <= sizes[0] <= sizes[-1] == doc['postures']
