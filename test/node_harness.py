@@ -42,6 +42,9 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE)
 NOMINAL = dict(load_robot_config(default_config_path()).nominal_joints)
+# Requests that need postures: a budget no machine runs out of, capped by max_postures so they
+# end early (about a second here).
+LONG_BUDGET_S = 10.0
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float, what: str) -> None:

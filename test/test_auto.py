@@ -66,7 +66,7 @@ def test_before_the_first_solve_the_horizon_is_the_budget_at_the_prior_pace():
 def test_the_arm_with_the_cheaper_minima_gets_the_starts():
     allocator = Allocator(cost_resolution=0.02)
     feed(allocator, 'nominal', [3000.0, 2500.0, 3500.0, 2800.0])
-    allocator.maximization_done(200)
+    allocator.maximization_done()
     feed(allocator, 'mpm', [300.0, 150.0, 500.0, 250.0])
     feed(allocator, 'uniform', [1500.0, 9000.0, 4000.0, 30000.0])
     values = {arm: allocator.value(arm, horizon=20 * WORK) for arm in ARMS}
@@ -85,7 +85,7 @@ def test_an_untried_arm_is_not_made_attractive_by_the_gap_between_two_tried_ones
     # *within* arms: its tail does not reach Max-σ-Min's. (Pooling the spread of all four
     # values, about 1.9, made its value 0.998 against Max-σ-Min's 1.34: tried at once.)
     allocator = Allocator(cost_resolution=1e-3)
-    allocator.maximization_done(30)
+    allocator.maximization_done()
     feed(allocator, 'mpm', [10.0, 12.0])
     feed(allocator, 'nominal', [400.0, 480.0])
     horizon = 20 * WORK
@@ -98,7 +98,7 @@ def test_an_untried_arm_is_not_made_attractive_by_the_gap_between_two_tried_ones
 def test_before_any_minimum_the_arm_that_certifies_most_often():
     allocator = Allocator(cost_resolution=0.02)
     feed(allocator, 'nominal', [None, None, None])
-    allocator.maximization_done(200)
+    allocator.maximization_done()
     feed(allocator, 'mpm', [None])
     feed(allocator, 'uniform', [None, None, None])
     # Only one failure for mpm: the best chance of a first certified minimum.
@@ -111,7 +111,7 @@ def test_a_spent_maximization_is_no_longer_an_overhead():
     feed(before, 'nominal', [3000.0])
     after = Allocator(cost_resolution=0.02)
     feed(after, 'nominal', [3000.0])
-    after.maximization_done(400)
+    after.maximization_done()
     assert after.value('mpm', 4 * WORK) > before.value('mpm', 4 * WORK)
 
 

@@ -18,6 +18,8 @@ from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import GRACE_S, RunConfig, Search, run_search
+from mpm_ros.ros.clients import wait_until
+from mpm_ros.tools.soak import children_of
 
 
 def sometimes_nan(x):
@@ -115,13 +117,6 @@ def test_workers_exit_when_their_parent_is_killed():
         parent.kill()
 
 
-def _children(pid):
-    try:
-        return [int(p) for p in Path(f'/proc/{pid}/task/{pid}/children').read_text().split()]
-    except OSError:
-        return []
-
-
 def _ignores_sigint(pid):
     """A worker running its loop (it ignores SIGINT there; still importing, it would not)."""
     try:
@@ -143,13 +138,12 @@ def test_ctrl_c_ends_the_cli_with_its_workers():
     try:
         # Not a fixed sleep: the interrupt must come once main() runs the search (its handler
         # is set), with the worker in its loop, however long the imports take.
-        end = time.monotonic() + 30.0
-        while not any(_ignores_sigint(c) for c in _children(proc.pid)):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < end, 'the CLI did not start its worker in 30 s'
-            time.sleep(0.1)
+        started = wait_until(lambda: proc.poll() is not None or any(
+            _ignores_sigint(c) for c in children_of(proc.pid)), 30.0)
+        assert proc.poll() is None, proc.communicate()
+        assert started, 'the CLI did not start its worker in 30 s'
         time.sleep(1.0)  # solving (OSQP running most of the time)
-        children = _children(proc.pid)
+        children = children_of(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
         _, err = proc.communicate(timeout=10)
         assert proc.returncode == 130

@@ -14,6 +14,7 @@ from geometry_msgs.msg import PoseArray
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from node_harness import (
+    LONG_BUDGET_S,
     NOMINAL,
     Client,
     Collector,
@@ -41,7 +42,6 @@ from mpm_ros.ros.node import PostureSuggester
 # Tests that need postures do not rely on it: they ask for LONG_BUDGET_S capped by
 # max_postures (done in about a second here, and on a much slower machine still well inside).
 BUDGET_S = 2.0
-LONG_BUDGET_S = 10.0
 # Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default).
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
              'strategy': 'mpm', 'cost': 'contact', 'sigma_deg': 0.0, 'marker_postures': 10,

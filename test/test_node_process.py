@@ -10,7 +10,15 @@ import subprocess
 import threading
 import time
 
-from node_harness import Client, Collector, RosProcess, marker, served, wait_until
+from node_harness import (
+    LONG_BUDGET_S,
+    Client,
+    Collector,
+    RosProcess,
+    marker,
+    served,
+    wait_until,
+)
 import pytest
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
@@ -24,8 +32,6 @@ from mpm_ros.tools.soak import children_of
 
 STARTUP_TIMEOUT_S = 30.0
 BUDGET_S = 1.5  # the module node's
-# Requests that need postures: a budget no machine runs out of, capped so they end early.
-LONG_BUDGET_S = 10.0
 
 
 def alive(pid: int) -> bool:

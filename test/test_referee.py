@@ -18,7 +18,7 @@ import pytest
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import RunConfig, Search
+from mpm_ros.core.search import RunConfig
 from mpm_ros.core.slsqp import SlsqpSettings, SlsqpSolver
 
 CONFIG = Path(default_config_path())
@@ -74,13 +74,6 @@ def mesh_warec1(tmp_path_factory):
     config = CONFIG.read_text().replace("urdf = 'warec1.urdf'", "urdf = 'warec1_mesh.urdf'")
     (folder / 'warec1_mesh.toml').write_text(config)
     return PostureSpec(str(folder / 'warec1_mesh.toml'))
-
-
-@pytest.fixture(scope='module')
-def search():
-    instance = Search()
-    yield instance
-    instance.close()
 
 
 def polish_and_compare(search, spec, strategy, seed):

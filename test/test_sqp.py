@@ -271,8 +271,6 @@ def test_an_inconsistent_qp_that_defeats_a_high_slack_price_still_gives_a_step()
     # both DAQP and OSQP fail on the elastic QP; a lower price still gives a step.
     from pathlib import Path
 
-    from mpm_ros.core.qp import DaqpSolver, QpProblem, elastic
-
     data = np.load(Path(__file__).parent / 'data' / 'elastic_qp_uniform_start.npz')
     qp = QpProblem(*(data[k] for k in ('P', 'c', 'A_eq', 'b_eq', 'A_in', 'b_in', 'lower',
                                        'upper')))

@@ -124,7 +124,6 @@ class Allocator:
         self.arms: dict[str, ArmRecord] = {name: ArmRecord(name) for name in arms}
         self.best = math.inf
         self.maximized = False
-        self.maximization_work = 0.0
 
     def transformed(self, cost: float) -> float:
         """Y = asinh(f / ε_f): ≈ log(2 f / ε_f) for f ≫ ε_f, linear near 0, any sign."""
@@ -136,19 +135,22 @@ class Allocator:
         ``rng`` gives the Thompson draws; None uses the estimates themselves (no draw).
         """
         first = self.arms.get(MaxSigmaMin.name)
-        if first is not None and first.started == 0 and horizon >= self._pooled_work() * (
+        if first is not None and first.started == 0 and horizon >= self.mean_work() * (
                 MAXIMIZATION_PRIOR_SOLVES + MIN_SOLVES_AFTER_MAXIMIZATION):
             return first.name
-        values = {name: self.value(name, horizon, rng) for name in self.arms}
+        prior = self._prior() if math.isfinite(self.best) else None
+        values = {name: self.value(name, horizon, rng, prior) for name in self.arms}
         return max(self.arms, key=lambda name: (values[name], -self._mean_work(name)))
 
-    def value(self, name: str, horizon: float, rng: np.random.Generator | None = None) -> float:
+    def value(self, name: str, horizon: float, rng: np.random.Generator | None = None,
+              prior: tuple[float, float] | None = None) -> float:
         """The value of arm ``name`` with ``horizon`` SQP iterations left (class docstring).
 
         With ``rng``, p_a and μ_a are drawn (Thompson sampling); without, their estimates.
+        ``prior``: :meth:`_prior` when the caller has it (it is the same for every arm).
         """
         record = self.arms[name]
-        pooled_work = self._pooled_work()
+        pooled_work = self.mean_work()
         work = self._mean_work(name)
         overhead = MAXIMIZATION_PRIOR_SOLVES * pooled_work \
             if name == MaxSigmaMin.name and not self.maximized else 0.0
@@ -158,16 +160,7 @@ class Allocator:
             float(rng.beta(record.certified + 1.0, failed + 1.0))
         if not math.isfinite(self.best):
             return 1.0 - (1.0 - chance) ** starts
-        pooled = [v for r in self.arms.values() for v in r.values]
-        mean0 = statistics.fmean(pooled)
-        # The prior spread is the spread within arms (each value about its own arm's mean):
-        # the gaps between arms are what the means model, and counting them in every arm's
-        # spread would make a weak arm's lower tail look like a strong one's.
-        deviations = [v - statistics.fmean(r.values) for r in self.arms.values()
-                      if len(r.values) >= 2 for v in r.values]
-        spread0 = math.sqrt(statistics.fmean(d * d for d in deviations)) if deviations \
-            else PRIOR_SPREAD
-        spread0 = max(spread0, MIN_SPREAD)
+        mean0, spread0 = prior if prior is not None else self._prior()
         count = len(record.values)
         mean = (sum(record.values) + PRIOR_WEIGHT * mean0) / (count + PRIOR_WEIGHT)
         variance = (sum((v - mean) ** 2 for v in record.values) + PRIOR_WEIGHT * spread0 ** 2) \
@@ -178,6 +171,23 @@ class Allocator:
         improvement = _expected_improvement(self.best, mean, spread, chance, starts)
         new_share = (record.new_minima + 1.0) / (record.certified + 2.0)
         return improvement + DISTINCT_VALUE * starts * chance * new_share
+
+    def _prior(self) -> tuple[float, float]:
+        """The pooled mean of every arm's transformed costs and the spread within arms.
+
+        The spread is of each value about its own arm's mean: the gaps between arms are what
+        the means model, and counting them in every arm's spread would make a weak arm's lower
+        tail look like a strong one's. Needs one certified minimum.
+        """
+        mean0 = statistics.fmean([v for r in self.arms.values() for v in r.values])
+        deviations: list[float] = []
+        for record in self.arms.values():
+            if len(record.values) >= 2:
+                own = statistics.fmean(record.values)
+                deviations.extend(v - own for v in record.values)
+        spread0 = math.sqrt(statistics.fmean(d * d for d in deviations)) if deviations \
+            else PRIOR_SPREAD
+        return mean0, max(spread0, MIN_SPREAD)
 
     def started(self, name: str) -> None:
         """A start of arm ``name`` was handed out."""
@@ -198,12 +208,11 @@ class Allocator:
 
     def dropped(self, name: str) -> None:
         """A start of arm ``name`` raised: a failed start of the pooled mean work."""
-        self.record(name, int(round(self._pooled_work())), None, False)
+        self.record(name, int(round(self.mean_work())), None, False)
 
-    def maximization_done(self, iterations: int) -> None:
+    def maximization_done(self) -> None:
         """Max-σ-Min's maximization ran (its work is spent: no longer an overhead)."""
         self.maximized = True
-        self.maximization_work = float(iterations)
 
     def solves(self) -> tuple[tuple[str, int], ...]:
         """Starts handed out per arm, in :data:`ARMS` order."""
@@ -211,16 +220,13 @@ class Allocator:
 
     def mean_work(self) -> float:
         """SQP iterations of a finished start, over every arm (1 before any)."""
-        return self._pooled_work()
-
-    def _pooled_work(self) -> float:
         pulls = sum(r.pulls for r in self.arms.values())
         work = sum(r.work for r in self.arms.values())
         return max(1.0, work / pulls) if pulls else 1.0
 
     def _mean_work(self, name: str) -> float:
         record = self.arms[name]
-        return max(1.0, (record.work + PRIOR_WEIGHT * self._pooled_work())
+        return max(1.0, (record.work + PRIOR_WEIGHT * self.mean_work())
                    / (record.pulls + PRIOR_WEIGHT))
 
 

@@ -102,6 +102,13 @@ class Posture:
         """Each foot's centre-of-pressure margin, m."""
         return tuple(load.cop_margin for load in self.feet)
 
+    @property
+    def effort_warning(self) -> str:
+        """'OVER THE EFFORT LIMIT of <joint> (<|τ| / limit>)', or '' within every limit."""
+        if not self.over_effort_limit or self.effort_ratio is None:
+            return ''
+        return f'OVER THE EFFORT LIMIT of {self.effort_ratio_joint} ({self.effort_ratio:.0%})'
+
     def to_json(self) -> dict[str, object]:
         """The JSON object of the CLI output (``P`` in the README)."""
         return {

@@ -668,8 +668,6 @@ class PostureProblem:
         implied = [target * placements[frame].inverse() * base
                    for frame, target in zip(self.feet.frames, self.feet.targets)]
         first = implied[0]
-        if len(implied) == 1:
-            return first
         middle = np.mean([pin.log6(first.actInv(other)).vector for other in implied], axis=0)
         return first * pin.exp6(middle)
 

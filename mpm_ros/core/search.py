@@ -615,7 +615,7 @@ class _Auto:
         iterations = maximum.iterations if maximum is not None else 0
         self.seconds += self.maximization_s
         self.work += iterations
-        self.allocator.maximization_done(iterations)
+        self.allocator.maximization_done()
         self.starts[MaxSigmaMin.name] = Starts(MaxSigmaMin(), centre, self.mpm_sigma, self.seed)
 
     def task(self, index: int, starts: Starts) -> Task:

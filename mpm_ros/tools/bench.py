@@ -42,7 +42,7 @@ import numpy as np
 
 from mpm_ros.core.allocator import ARMS
 from mpm_ros.core.obstacles import Obstacle
-from mpm_ros.core.problem import PostureSpec, ProblemSettings
+from mpm_ros.core.problem import PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig, RunResult, Search
 from mpm_ros.core.selection import SelectionRule, select_minima
@@ -281,7 +281,7 @@ def parse_arm_solves(text: str) -> dict[str, int]:
 
 
 def record(task: Task, result: RunResult, nominal: np.ndarray, engine: str,
-           problem: Any = None) -> dict[str, Any]:
+           problem: PostureProblem) -> dict[str, Any]:
     """The CSV row of one finished run.
 
     ``problem`` gives the torques of the best posture and the nominal's cost, from which the
@@ -293,16 +293,14 @@ def record(task: Task, result: RunResult, nominal: np.ndarray, engine: str,
     points = [np.asarray(m.coordinates) for m in result.minima]  # by increasing cost
     pairwise, to_nominal = diversity(points, nominal)
     best_torque = best_distance = best_deviation = suggestions_distance = math.nan
-    if result.minima and problem is not None and hasattr(problem, 'cost'):
+    if result.minima:
         rule = SelectionRule.for_nominal(problem.cost(result.nominal_x))
         suggestions_distance = max(float(np.linalg.norm(points[chosen.index] - nominal))
                                    for chosen in select_minima(result.minima, rule))
-    if result.minima:
         best = result.minima[0]
         best_distance = float(np.linalg.norm(points[0] - nominal))
         best_deviation = float(np.abs(points[0] - nominal).max()) if points[0].size else 0.0
-        best_torque = float(np.sum(np.square(problem.torques(best.x)))) \
-            if problem is not None and hasattr(problem, 'torques') else math.nan
+        best_torque = float(np.sum(np.square(problem.torques(best.x))))
     hits = [m.hits for m in result.minima]
     row = {
         'scenario': task.scenario, 'strategy': task.strategy, 'solver': task.solver,
@@ -601,11 +599,6 @@ def _mean(values: Iterable[float]) -> float:
 def _median(values: Iterable[float]) -> float:
     finite = _finite(values)
     return statistics.median(finite) if finite else math.nan
-
-
-def label(strategy: str, solver: str) -> str:
-    """A configuration's name in tables and plots: the strategy, '+slsqp' for the reference."""
-    return strategy if solver == 'sqp' else f'{strategy}+{solver}'
 
 
 SUMMARY_FIELDS: tuple[str, ...] = (

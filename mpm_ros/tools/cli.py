@@ -20,7 +20,6 @@ from mpm_ros.core.errors import MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
 from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
-from mpm_ros.core.posture import Posture
 from mpm_ros.core.problem import PostureProblem, PostureSpec
 from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
@@ -133,11 +132,6 @@ def result_json(args: argparse.Namespace, problem: PostureProblem, result: RunRe
         for s in suggestions])
 
 
-def _over_limit(posture: Posture) -> str:
-    return f'  OVER THE EFFORT LIMIT of {posture.effort_ratio_joint}' \
-        if posture.over_effort_limit else ''
-
-
 def format_table(problem: PostureProblem, result: RunResult, top: int,
                  suggestions: Sequence[Suggestion] = ()) -> str:
     """The printed table and summary line; suggested rows are marked with an asterisk."""
@@ -153,7 +147,7 @@ def format_table(problem: PostureProblem, result: RunResult, top: int,
             f'{posture.min_distance * 1000:>11.1f} {posture.com_margin * 1000:>13.1f} '
             f'{minimum.kkt_residual:>7.1e} {minimum.hits:>4}  '
             f'{"isolated" if minimum.isolated else "flat"}'
-            f'{_over_limit(posture)}')
+            f'{"  " + posture.effort_warning if posture.effort_warning else ""}')
     if len(result.minima) > top:
         lines.append(f'  ... {len(result.minima) - top} more (use --top or --json)')
     if suggestions:

@@ -56,15 +56,14 @@ def load_note(posture: Posture) -> str:
     torque = f'max |τ| {posture.max_torque:.0f} N·m'
     if posture.effort_ratio is not None:
         torque += f' (≤ {posture.effort_ratio:.0%} of limits)'
-    if posture.over_effort_limit:
-        torque = (f'OVER THE EFFORT LIMIT of {posture.effort_ratio_joint} '
-                  f'({posture.effort_ratio:.0%})\n{torque}')
-    forces = [f.normal_force for f in posture.feet]
+    if posture.effort_warning:
+        torque = f'{posture.effort_warning}\n{torque}'
+    forces = posture.foot_normal_forces
     total = sum(forces)
     if len(forces) >= 2 and total > 0.0:
         torque += ', feet ' + '/'.join(f'{force / total:.0%}' for force in forces)
     holding = []
-    margins = [f.cop_margin for f in posture.feet]
+    margins = posture.cop_margins
     if margins and all(m is not None for m in margins):
         holding.append(f'CoP ≥ {1000 * min(m for m in margins if m is not None):.0f} mm in')
     uses = [f.friction_use for f in posture.feet]
