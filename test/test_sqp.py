@@ -7,10 +7,9 @@ import pytest
 
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.generic import FunctionSpec
+from mpm_ros.core.linearization import Evaluation, Linearization
 from mpm_ros.core.qp import DaqpSolver, OsqpSolver, QpLayout, QpProblem, elastic
 from mpm_ros.core.sqp import (
-    Evaluation,
-    Linearization,
     SqpSettings,
     SqpSolver,
     build_qp,

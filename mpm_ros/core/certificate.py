@@ -35,7 +35,7 @@ import numpy as np
 from mpm_ros.core.blas import one_blas_thread
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.kkt import first_order, null_space
-from mpm_ros.core.sqp import Linearization, Sense, SqpProblem
+from mpm_ros.core.linearization import Linearization, Sense, SqpProblem
 from mpm_ros.core.types import FloatArray
 
 DESCENT_STEPS = (0.002, 0.01, 0.05)  # rad: the steps that try a descent direction

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from mpm_ros.core.errors import InvalidInputError, choices_message
-from mpm_ros.core.sqp import Evaluation, Linearization
+from mpm_ros.core.linearization import Evaluation, Linearization
 from mpm_ros.core.types import FloatArray
 
 CostFunction = Callable[[FloatArray], float]

@@ -12,15 +12,11 @@ point first-order stationary after all?) and by the certificate, independently o
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from scipy.optimize import nnls
 
+from mpm_ros.core.linearization import Linearization
 from mpm_ros.core.types import FloatArray
-
-if TYPE_CHECKING:  # the SQP imports this module
-    from mpm_ros.core.sqp import Linearization
 
 
 def null_space(rows: FloatArray, n: int) -> FloatArray:

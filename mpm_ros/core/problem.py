@@ -40,10 +40,10 @@ from mpm_ros.core.errors import (
     choices_message,
 )
 from mpm_ros.core.kinematics import Kinematics, KinematicsModel
+from mpm_ros.core.linearization import Evaluation, Linearization
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.posture import Feasibility, FootLoad, Posture
 from mpm_ros.core.robot import RobotModel, load_robot_config
-from mpm_ros.core.sqp import Evaluation, Linearization
 from mpm_ros.core.terms.collisions import Collisions, PairState, Pieces, collision_geometry
 from mpm_ros.core.terms.feet import FeetPoses, FeetProjection, flat_targets
 from mpm_ros.core.terms.nominal import NominalCloseness

@@ -32,7 +32,8 @@ from scipy.optimize import minimize
 
 from mpm_ros.core.blas import one_blas_thread
 from mpm_ros.core.errors import ConfigError, choices_message
-from mpm_ros.core.sqp import Linearization, Sense, SqpResult
+from mpm_ros.core.linearization import Linearization, Sense
+from mpm_ros.core.sqp import SqpResult
 from mpm_ros.core.types import FloatArray
 
 

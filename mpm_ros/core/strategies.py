@@ -39,8 +39,9 @@ import numpy as np
 
 from mpm_ros.core.certificate import CertifiableProblem, Certificate, certify
 from mpm_ros.core.errors import ConfigError, choices_message
+from mpm_ros.core.linearization import Sense
 from mpm_ros.core.slsqp import SlsqpSolver
-from mpm_ros.core.sqp import Sense, SqpResult, SqpSettings, SqpSolver
+from mpm_ros.core.sqp import SqpResult, SqpSettings, SqpSolver
 from mpm_ros.core.types import FloatArray
 
 LOCAL_SOLVERS: tuple[str, ...] = ('sqp', 'slsqp')
