@@ -7,10 +7,15 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test lint typecheck pytest browser bench clean
 
-$(STAMP): setup.py setup.cfg package.xml
+NATIVE := $(wildcard mpm_ros/core/native/*.cpp mpm_ros/core/native/*.hpp)
+
+# The build requirements (pyproject.toml) first, then the package without build isolation: the
+# compiled kernel links against the very pinocchio/coal libraries the venv runs with.
+$(STAMP): setup.py setup.cfg package.xml pyproject.toml $(NATIVE)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,viz,bench,operator]'
+	$(BIN)/pip install --quiet $$($(BIN)/python -c "import tomllib; print(' '.join(tomllib.load(open('pyproject.toml', 'rb'))['build-system']['requires']))")
+	$(BIN)/pip install --quiet --no-build-isolation -e '.[test,viz,bench,operator]'
 	touch $(STAMP)
 
 # Starts the node and the operator page, asks for postures, draws them, prints the page's URL

@@ -1,8 +1,11 @@
 """ament_python package setup for mpm_ros."""
 
 from glob import glob
+from pathlib import Path
+import sys
+import sysconfig
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = 'mpm_ros'
 
@@ -37,6 +40,64 @@ extras_require = {
     ],
 }
 
+# The compiled kernel (mpm_ros/core/native/kernel.cpp) is built against the headers and
+# libraries of the `pin` and `coal` wheels (their cmeel prefix) and Eigen's from `cmeel-eigen`;
+# pyproject.toml names them as build requirements (the Makefile installs them first and builds
+# without isolation, so the kernel links against the very libraries it runs with).
+BUILD_REQUIRES = ['pin==4.1.0', 'cmeel-eigen==3.4.1', 'numpy==2.4.6']
+
+
+def cmeel_prefix() -> Path | None:
+    """The cmeel prefix holding pinocchio's headers, on this interpreter's path."""
+    for entry in [*sys.path, sysconfig.get_paths()['purelib']]:
+        prefix = Path(entry) / 'cmeel.prefix'
+        include = prefix / 'include'
+        if (include / 'pinocchio').is_dir() and (include / 'eigen3').is_dir():
+            return prefix
+    return None
+
+
+def native_extensions() -> list[Extension]:
+    """The kernel's extension, or none (with a warning) when its build requirements are missing.
+
+    Without it the package runs on the Python reference implementation of the same terms.
+    """
+    prefix = cmeel_prefix()
+    try:
+        import numpy
+    except ImportError:
+        numpy = None
+    if prefix is None or numpy is None:
+        print('mpm_ros: pin, cmeel-eigen or numpy not found at build time: the compiled '
+              f'kernel is not built (pip install {" ".join(BUILD_REQUIRES)} first); the '
+              'Python reference engine will be used', file=sys.stderr)
+        return []
+    lib = str(prefix / 'lib')
+    return [Extension(
+        'mpm_ros.core._native',
+        sources=['mpm_ros/core/native/kernel.cpp'],
+        depends=['mpm_ros/core/native/dual_qp.hpp'],
+        include_dirs=[str(prefix / 'include'), str(prefix / 'include' / 'eigen3'),
+                      numpy.get_include()],
+        # pinocchio's and coal's CMake configs export these (Boost.MPL limits for 25 joint
+        # types, the explicit template instantiations of libpinocchio_default).
+        define_macros=[('BOOST_MPL_LIMIT_LIST_SIZE', '30'), ('BOOST_MPL_LIMIT_VECTOR_SIZE', '30'),
+                       ('BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS', None),
+                       ('BOOST_FUSION_INVOKE_MAX_ARITY', '12'),
+                       ('PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION', None),
+                       ('PINOCCHIO_WITH_COLLISION', None),
+                       ('COAL_BACKWARD_COMPATIBILITY_WITH_HPP_FCL', None)],
+        library_dirs=[lib],
+        libraries=['pinocchio_default', 'pinocchio_collision', 'coal', 'eigenpy',
+                   f'boost_python{sys.version_info.major}{sys.version_info.minor}', 'stdc++'],
+        # Installed: the wheels' libraries two levels up (site-packages/cmeel.prefix/lib);
+        # editable: the build's. (No -march=native: Eigen objects are shared with the wheels.)
+        runtime_library_dirs=['$ORIGIN/../../cmeel.prefix/lib', lib],
+        extra_compile_args=['-std=c++17', '-O3', '-g0', '-Wno-unused-parameter'],
+        language='c++',
+    )]
+
+
 setup(
     name=package_name,
     version='0.1.0',
@@ -46,10 +107,11 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/urdf', glob('urdf/*.urdf') + glob('urdf/*.toml')),
     ],
+    ext_modules=native_extensions(),
     python_requires='>=3.11',
     install_requires=install_requires,
     extras_require=extras_require,
-    zip_safe=True,
+    zip_safe=False,
     maintainer='mpm_ros developers',
     maintainer_email='mpm_ros@example.com',
     description='Max-sigma-Min posture suggestions for legged robots, as a ROS 2 node.',

@@ -574,8 +574,10 @@ def test_torques_above_the_urdf_effort_limits_are_flagged(contact):
         q).over_effort_limit
 
 
-def test_terms_read_only_the_kinematics_they_are_given(contact):
-    # Kinematics computed at q1, then the problem busy at q2: the terms still answer for q1.
+def test_terms_read_only_the_kinematics_they_are_given():
+    # Kinematics computed at q1, then the problem busy at q2: the terms still answer for q1
+    # (the Python terms, bit for bit: the problem's own evaluation on the reference engine).
+    contact = PostureSpec(CONFIG, settings=ProblemSettings(engine='python')).build()
     q1, q2 = standing_posture(contact, 8), standing_posture(contact, 9)
     kin = contact.kinematics.at(q1, derivatives=True)
     expected = linearize(contact, q1)

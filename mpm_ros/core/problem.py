@@ -41,6 +41,7 @@ from mpm_ros.core.errors import (
 )
 from mpm_ros.core.kinematics import Kinematics, KinematicsModel
 from mpm_ros.core.linearization import Evaluation, Linearization
+from mpm_ros.core.native import ENGINES, Engine, NativeEngine, NativeState, available
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.posture import Feasibility, FootLoad, Posture
 from mpm_ros.core.robot import RobotModel, load_robot_config
@@ -98,6 +99,8 @@ class ProblemSettings:
         foot_position_tolerance: feasibility check on each foot's position error, metres.
         foot_rotation_tolerance: feasibility check on each foot's rotation error, radians.
         nominal_foot_tolerance: how far off the ground / tilted (m, rad) a nominal foot may be.
+        engine: 'native' (the compiled kernel, :mod:`mpm_ros.core.native`), 'python' (the
+            terms' reference implementation) or 'auto' (native when it is built).
 
     """
 
@@ -115,11 +118,17 @@ class ProblemSettings:
     foot_position_tolerance: float = 1e-3
     foot_rotation_tolerance: float = 0.01
     nominal_foot_tolerance: float = 0.02
+    engine: Engine = 'auto'
 
     def __post_init__(self) -> None:
         """Refuse unknown cost modes and out-of-range values, with the valid range."""
         if self.cost not in COST_MODES:
             raise ConfigError(choices_message('cost mode', self.cost, COST_MODES))
+        if self.engine not in ENGINES:
+            raise ConfigError(choices_message('engine', self.engine, ENGINES))
+        if self.engine == 'native' and not available():
+            raise ConfigError("engine 'native' asked for, but the compiled kernel is not "
+                              "built (reinstall with pip to build it, or use engine='python')")
         for name in ('collision_margin', 'com_margin'):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 <= value <= 0.5):
@@ -224,6 +233,8 @@ class PostureProblem:
             infeasibility_price=self.cost_scale / (INFEASIBILITY_SHARE * weight) ** 2)
         self.closeness = NominalCloseness(self.nominal_q, s.nominal_weight)
         self._com_keys = -1 - np.arange(self.support.dim)
+        self.native = NativeEngine(self) if s.engine == 'native' or (
+            s.engine == 'auto' and available()) else None
         self._check_nominal(nominal)
         self._gradient_scale = max(1.0, float(np.linalg.norm(
             self.linearize(self.evaluate(self.nominal_q), False).gradient)))
@@ -338,10 +349,14 @@ class PostureProblem:
         :meth:`~mpm_ros.core.terms.feet.FeetProjection.project`, with ``near``'s feet Jacobian
         (a linearization at a nearby point, e.g. a line search's) for its chord method.
         """
+        if self.native is not None:
+            return self.native.project(x, near)
         return self.projection.project(x, None if near is None else near.eq_jacobian)
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x: scaled cost, feet errors, COM edges and near pairs as groups."""
+        if self.native is not None:
+            return self.native.evaluate(x)
         kin = self.kinematics.at(x, derivatives=True)
         torque = self.static_torque.evaluate(kin)
         pairs = self.collisions.evaluate(kin)
@@ -360,6 +375,8 @@ class PostureProblem:
         ``curvature``: also the Gauss–Newton model of the cost (solvers that use no model of
         their own); without it ``curvature`` is None.
         """
+        if isinstance(evaluation.state, NativeState):
+            return self._native_linearization(evaluation, refine, curvature)
         state: _State = evaluation.state
         kin = state.kin
         torque = self.static_torque.linearize(kin, state.torque, curvature)
@@ -388,12 +405,36 @@ class PostureProblem:
             ineq_keys=np.concatenate([self._com_keys, pieces.keys]).astype(np.int64),
             state=_Rows(pieces))
 
+    def _native_linearization(self, evaluation: Evaluation, refine: bool,
+                              curvature: bool) -> Linearization:
+        """:meth:`linearize` by the compiled kernel (the same rows in the same order)."""
+        assert self.native is not None
+        state: NativeState = evaluation.state
+        pieces = state.witnesses
+        if refine:
+            pieces = Pieces.concatenate([pieces, self.native.probe(evaluation)])
+        gradient, model, eq_jacobian, com_values, com_jacobian, piece_values, piece_jacobian = \
+            self.native.linearize(evaluation, pieces, curvature)
+        return Linearization(
+            evaluation=evaluation, gradient=gradient, curvature=model, eq_jacobian=eq_jacobian,
+            ineq=np.concatenate([com_values, piece_values]),
+            ineq_jacobian=np.vstack([com_jacobian, piece_jacobian.reshape(-1, self.tangent_dim)]),
+            ineq_groups=np.concatenate([self._com_keys, pieces.pairs]).astype(np.int64),
+            ineq_keys=np.concatenate([self._com_keys, pieces.keys]).astype(np.int64),
+            state=_Rows(pieces))
+
     def enrich(self, lin: Linearization, trial: Evaluation) -> Linearization:
         """``lin`` plus the distance pieces a rejected trial step met (none: ``lin`` itself).
 
         The witnesses of the pairs near their margin at the trial are smooth pieces that hold
         anywhere; those the model did not have become rows at ``lin``'s point.
         """
+        if isinstance(trial.state, NativeState):
+            near = trial.state.pairs.distances < self.collisions.margin + \
+                self.collisions.probe_band
+            w = trial.state.witnesses
+            return self._with_pieces(lin, Pieces(w.pairs[near], w.slots[near], w.points_a[near],
+                                                 w.points_b[near], w.normals_a[near]))
         state: _State = trial.state
         return self._with_pieces(lin, self.collisions.witnesses(
             state.kin, self.collisions.near_margin(state.pairs)))
@@ -415,8 +456,7 @@ class PostureProblem:
         new = self.collisions.novel(rows.pieces, found)
         if not len(new):
             return lin
-        here: _State = lin.evaluation.state
-        values, jacobian = self.collisions.rows(here.kin, new)
+        values, jacobian = self._piece_rows(lin.evaluation, new)
         holds = np.array([self._piece_holds(lin.x, new, i, jacobian[i])
                           for i in range(len(new))], dtype=bool)
         if not holds.any():
@@ -436,13 +476,26 @@ class PostureProblem:
         if not norm > 0.0:
             return False
         # The row is ∂(margin − φ): along it the piece shrinks.
-        moved = self.kinematics.at(self.integrate(x, PIECE_CHECK_STEP * row / norm), True)
+        moved_q = self.integrate(x, PIECE_CHECK_STEP * row / norm)
         piece = Pieces(pieces.pairs[i:i + 1], pieces.slots[i:i + 1], pieces.points_a[i:i + 1],
                        pieces.points_b[i:i + 1], pieces.normals_a[i:i + 1])
-        value, _ = self.collisions.rows(moved, piece)
         pair = [int(pieces.pairs[i])]
-        truth = self.collisions.values(self.collisions.evaluate_pairs(moved, pair))
+        if self.native is not None:
+            value, _ = self.native.rows(moved_q, piece)
+            truth = self.collisions.margin - self.native.pair_distances(moved_q, pair)
+        else:
+            moved = self.kinematics.at(moved_q, True)
+            value, _ = self.collisions.rows(moved, piece)
+            truth = self.collisions.values(self.collisions.evaluate_pairs(moved, pair))
         return bool(truth[0] >= value[0] - 1e-9)
+
+    def _piece_rows(self, evaluation: Evaluation, pieces: Pieces) -> tuple[FloatArray, FloatArray]:
+        """The rows of ``pieces`` at an evaluated point, and their Jacobian."""
+        if isinstance(evaluation.state, NativeState):
+            assert self.native is not None
+            return self.native.rows(evaluation.x, pieces)
+        here: _State = evaluation.state
+        return self.collisions.rows(here.kin, pieces)
 
     # -- certificate and reference-solver protocols ----------------------------------------
 
@@ -450,15 +503,23 @@ class PostureProblem:
                             eq_multipliers: FloatArray,
                             row_multipliers: FloatArray) -> FloatArray:
         """±∇f + J_hᵀν + Σ μ_r ∇g_r at x, the rows being ``reference``'s COM edges and pieces."""
+        rows: _Rows = reference.state
+        n_com = self.support.dim
+        if self.native is not None:
+            evaluation = self.native.evaluate(x)
+            gradient, _, eq_jacobian, _, com_jacobian, _, piece_jacobian = \
+                self.native.linearize(evaluation, rows.pieces, False)
+            piece_jacobian = piece_jacobian.reshape(-1, self.tangent_dim)
+            return np.asarray(sign * gradient + eq_jacobian.T @ eq_multipliers
+                              + com_jacobian.T @ row_multipliers[:n_com]
+                              + piece_jacobian.T @ row_multipliers[n_com:])
         kin = self.kinematics.at(x, derivatives=True)
         torque = self.static_torque.linearize(kin, curvature=False)
         gradient = sign * (torque.gradient + self.closeness.linearize(kin).gradient) / \
             self.cost_scale
         _, eq_jacobian = self.feet.linearize(kin)
         _, com_jacobian = self.support.linearize(kin)
-        rows: _Rows = reference.state
         _, piece_jacobian = self.collisions.rows(kin, rows.pieces)
-        n_com = self.support.dim
         return np.asarray(gradient + eq_jacobian.T @ eq_multipliers
                           + com_jacobian.T @ row_multipliers[:n_com]
                           + piece_jacobian.T @ row_multipliers[n_com:])

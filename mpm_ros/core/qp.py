@@ -213,25 +213,31 @@ class DaqpSolver:
     """DAQP, the dense dual active-set solver: exact solutions of small strictly convex QPs."""
 
     def solve(self, qp: QpProblem) -> QpSolution:
-        """Solve with simple bounds handled natively and equalities flagged as such."""
+        """Solve with simple bounds handled natively and equalities flagged as such.
+
+        DAQP's order (:class:`QpLayout` with ``bounds_first``): the n bounds, then the
+        equality rows, then the inequality rows; the arrays are stacked directly in that order
+        (this runs once or twice per SQP iteration).
+        """
         if not _finite_data(qp):
             return _failed(qp, 'failed')
-        layout = QpLayout.of(qp, bounds_first=True)  # DAQP's order: bounds, then A's rows
-        A = layout.matrix(qp)[layout.rows]
-        upper = layout.stack(np.minimum(qp.upper, INFINITY), qp.b_eq,
-                             np.minimum(qp.b_in, INFINITY))
-        lower = layout.stack(np.maximum(qp.lower, -INFINITY), qp.b_eq, -INFINITY)
-        sense = np.zeros(layout.size, dtype=np.int32)
-        sense[layout.eq] = DAQP_EQUALITY
+        n, n_eq = qp.dim, qp.b_eq.size
+        A = np.vstack([qp.A_eq, qp.A_in])
+        upper = np.concatenate([np.minimum(qp.upper, INFINITY), qp.b_eq,
+                                np.minimum(qp.b_in, INFINITY)])
+        lower = np.concatenate([np.maximum(qp.lower, -INFINITY), qp.b_eq,
+                                np.full(qp.b_in.size, -INFINITY)])
+        sense = np.zeros(upper.size, dtype=np.int32)
+        sense[n:n + n_eq] = DAQP_EQUALITY
         x, _, exitflag, info = daqp.solve(np.ascontiguousarray(qp.P), qp.c, A, upper, lower,
                                           sense)
         if exitflag == -1:
             return _failed(qp, 'infeasible')
-        if exitflag != 1 or not np.all(np.isfinite(x)):
+        if exitflag != 1 or not math.isfinite(float(np.sum(x))):
             return _failed(qp, 'failed')
         lam = np.asarray(info['lam'], dtype=float)
-        return QpSolution('solved', np.asarray(x, dtype=float), lam[layout.eq].copy(),
-                          np.maximum(lam[layout.ineq], 0.0), lam[layout.bounds].copy(),
+        return QpSolution('solved', np.asarray(x, dtype=float), lam[n:n + n_eq].copy(),
+                          np.maximum(lam[n + n_eq:], 0.0), lam[:n].copy(),
                           int(info.get('iterations', 0)))
 
 

@@ -218,6 +218,23 @@ class Collisions:
         axes = ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0])
         self._tilts = [np.asarray(pin.exp3(PROBE_ANGLE * np.array(a))) for a in axes]
 
+    def kernel_config(self) -> dict[str, object]:
+        """What the compiled kernel (:mod:`mpm_ros.core.native`) needs: pairs and culling data."""
+        return {'pairs': self.pairs.astype(float).reshape(-1, 2),
+                'pair_radii': np.asarray(self._pair_radii, dtype=float),
+                'ground_pairs': self._ground_pairs.astype(float),
+                'deepest': np.asarray(self._deepest, dtype=float),
+                'geom_centers': self._geom_centers, 'geom_radii': self._radii,
+                'pair_joints': self._pair_joints.astype(float).reshape(-1, 2),
+                'support_masks': self._support_masks, 'margin': self.margin,
+                'activation_distance': self.activation_distance, 'probe_band': self.probe_band,
+                'tilts': np.vstack(self._tilts)}
+
+    @property
+    def query_data(self) -> pin.GeometryData:
+        """The distance queries' data, with their request settings (the kernel copies it)."""
+        return self._geom_data
+
     def _label(self, gid: int) -> str:
         geom = self.geom_model.geometryObjects[gid]
         if geom.name == GROUND_NAME:

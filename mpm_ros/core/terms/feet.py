@@ -42,6 +42,10 @@ class FeetPoses:
         self.frames = tuple(frames)
         self.targets = tuple(targets)
 
+    def kernel_config(self) -> dict[str, object]:
+        """What the compiled kernel (:mod:`mpm_ros.core.native`) needs: frames and targets."""
+        return {'foot_frames': list(self.frames), 'foot_targets': list(self.targets)}
+
     @property
     def dim(self) -> int:
         """Six rows per foot."""

@@ -28,6 +28,10 @@ class NominalCloseness:
             np.zeros((self.nominal_joints.size, BASE_NV)),
             math.sqrt(self.weight) * np.eye(self.nominal_joints.size)])
 
+    def kernel_config(self) -> dict[str, object]:
+        """What the compiled kernel (:mod:`mpm_ros.core.native`) needs: nominal and weight."""
+        return {'nominal_joints': self.nominal_joints, 'nominal_weight': self.weight}
+
     def deviation(self, q: FloatArray) -> FloatArray:
         """q_joints − q_nom, radians."""
         return np.asarray(q[BASE_NQ:] - self.nominal_joints)

@@ -167,6 +167,11 @@ class StaticTorque:
             self._rows = np.zeros((0, SPATIAL_DIM * len(self.foot_frames)))
             self._offsets = np.zeros(0)
 
+    def kernel_config(self) -> dict[str, object]:
+        """What the compiled kernel (:mod:`mpm_ros.core.native`) needs of this term."""
+        return {'mode': COST_MODES.index(self.mode), 'contact_rows': self._rows,
+                'contact_offsets': self._offsets, 'infeasibility_price': self.infeasibility_price}
+
     # -- values ---------------------------------------------------------------------------
 
     def gravity(self, kin: Kinematics) -> FloatArray:

@@ -61,6 +61,11 @@ class SupportPolygon:
                    for c in foot.corners()]
         return cls(convex_hull_2d(np.array(corners)), margin)
 
+    def kernel_config(self) -> dict[str, object]:
+        """What the compiled kernel (:mod:`mpm_ros.core.native`) needs: edges and margin."""
+        return {'com_normals': self.normals, 'com_offsets': self.offsets,
+                'com_margin': self.margin}
+
     @property
     def dim(self) -> int:
         """One row per edge."""

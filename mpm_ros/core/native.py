@@ -1,0 +1,159 @@
+"""The posture problem's inner loop compiled: evaluation, linearization, feet projection.
+
+:class:`NativeEngine` does what :class:`~mpm_ros.core.problem.PostureProblem` does at every
+trial point and iterate of a local solve — the kinematics of one q, the static torques with the
+feet wrench QP, the collision pairs near contact with their witness pieces, the feet errors and
+the support-polygon rows (:meth:`~NativeEngine.evaluate`); their derivatives
+(:meth:`~NativeEngine.linearize`); the projection onto the feet (:meth:`~NativeEngine.project`)
+— in one C++ call each (``mpm_ros/core/native/kernel.cpp``, built by ``pip install`` from
+``setup.py`` against the ``pin`` and ``coal`` wheels). It works on the very pinocchio model
+and collision geometry the Python terms use, and on the set-up they computed (each term's
+``kernel_config``). The Python terms stay the reference implementation: ``test/test_native.py``
+compares values, gradients, rows and projections of the two on random postures of several
+robots, and ``ProblemSettings(engine='python')`` runs a whole search on the reference.
+
+The wrench QP of the contact cost is solved by the kernel's own dual active-set method
+(Goldfarb–Idnani, ``native/dual_qp.hpp``), tested against DAQP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from mpm_ros.core.linearization import Evaluation, Linearization
+from mpm_ros.core.terms.collisions import PairState, Pieces
+from mpm_ros.core.terms.static_torque import TorqueState
+from mpm_ros.core.types import FloatArray
+
+if TYPE_CHECKING:  # the problem builds its engine
+    from mpm_ros.core.problem import PostureProblem
+
+try:
+    import pinocchio  # noqa: F401  (loads the libraries the extension links against)
+
+    from mpm_ros.core import _native  # type: ignore[attr-defined]
+    IMPORT_ERROR = ''
+except ImportError as exc:  # pragma: no cover - exercised where the extension is not built
+    _native = None
+    IMPORT_ERROR = str(exc)
+
+Engine = Literal['auto', 'native', 'python']
+ENGINES: tuple[Engine, ...] = ('auto', 'native', 'python')
+
+
+def available() -> bool:
+    """Whether the compiled kernel was built and imports."""
+    return _native is not None
+
+
+@dataclass(frozen=True)
+class NativeState:
+    """What :meth:`NativeEngine.evaluate` keeps for :meth:`NativeEngine.linearize`.
+
+    Attributes:
+        torque: the static torques, wrenches and multipliers at the point.
+        pairs: the pairs near contact and their distances.
+        witnesses: each near pair's witness piece (slot 0), in the pairs' order.
+
+    """
+
+    torque: TorqueState
+    pairs: PairState
+    witnesses: Pieces
+
+
+def _pieces(pairs: Any, points_a: Any, points_b: Any, normals_a: Any,
+            slots: Any = None) -> Pieces:
+    pair_ids = np.asarray(pairs, dtype=np.intp)
+    return Pieces(pair_ids, np.zeros(pair_ids.size, dtype=np.intp) if slots is None
+                  else np.asarray(slots, dtype=np.intp),
+                  np.asarray(points_a, dtype=float).reshape(-1, 3),
+                  np.asarray(points_b, dtype=float).reshape(-1, 3),
+                  np.asarray(normals_a, dtype=float).reshape(-1, 3))
+
+
+def _ints(values: Any) -> Any:
+    return np.ascontiguousarray(values, dtype=np.int32)
+
+
+class NativeEngine:
+    """The compiled evaluation, linearization and projection of one posture problem."""
+
+    def __init__(self, problem: PostureProblem) -> None:
+        """Hand the problem's model, geometry and terms' set-up to a C++ kernel.
+
+        Raises:
+            RuntimeError: the extension is not built (``IMPORT_ERROR`` says why).
+
+        """
+        if _native is None:
+            raise RuntimeError(f'the compiled kernel is not available: {IMPORT_ERROR}')
+        config: dict[str, object] = {'cost_scale': problem.cost_scale,
+                                     'lower': problem.lower, 'upper': problem.upper}
+        for term in (problem.static_torque, problem.collisions, problem.support,
+                     problem.closeness, problem.feet):
+            config.update(term.kernel_config())
+        collisions = problem.collisions
+        self._kernel = _native.PostureKernel(problem.model, collisions.geom_model,
+                                             collisions.query_data, config)
+        self._com_keys = -1 - np.arange(problem.support.dim)
+
+    def evaluate(self, x: FloatArray) -> Evaluation:
+        """Values at x (:meth:`PostureProblem.evaluate`)."""
+        q = np.ascontiguousarray(x, dtype=float)
+        (cost, eq, groups, pairs, distances, torques, wrenches, nu, active, slack, value,
+         witness) = self._kernel.evaluate(q)
+        pair_ids = np.asarray(pairs, dtype=np.intp)
+        torque = TorqueState(np.zeros(0), torques, wrenches, nu,
+                             np.asarray(active, dtype=np.intp), float(slack), float(value))
+        state = NativeState(torque, PairState(pair_ids, distances), _pieces(*witness))
+        return Evaluation(x=q, cost=float(cost), eq=eq,
+                          group_keys=np.concatenate([self._com_keys, pair_ids]).astype(np.int64),
+                          group_values=groups, state=state)
+
+    def linearize(self, evaluation: Evaluation, pieces: Pieces, curvature: bool,
+                  ) -> tuple[FloatArray, FloatArray | None, FloatArray, FloatArray, FloatArray,
+                             FloatArray, FloatArray]:
+        """(∇f, curvature model or None, J_h, COM rows, their Jacobian, piece rows, Jacobian).
+
+        ``pieces`` are the rows' distance pieces (the witnesses, and probed ones when refined).
+        """
+        state: NativeState = evaluation.state
+        torque = state.torque
+        return self._kernel.linearize(
+            evaluation.x, torque.torques, torque.wrenches, torque.equilibrium_multipliers,
+            _ints(torque.active_rows), _ints(pieces.pairs), pieces.points_a, pieces.points_b,
+            pieces.normals_a, curvature)
+
+    def probe(self, evaluation: Evaluation) -> Pieces:
+        """The probed pieces of the evaluation's pairs within the probe band."""
+        state: NativeState = evaluation.state
+        w = state.witnesses
+        pairs, slots, points_a, points_b, normals_a = self._kernel.probe(
+            evaluation.x, _ints(state.pairs.pairs), state.pairs.distances, w.points_a,
+            w.points_b, w.normals_a)
+        return _pieces(pairs, points_a, points_b, normals_a, slots)
+
+    def rows(self, q: FloatArray, pieces: Pieces) -> tuple[FloatArray, FloatArray]:
+        """Each piece's row margin − φ at q and its gradient."""
+        values, jacobian = self._kernel.rows(np.ascontiguousarray(q, dtype=float),
+                                             _ints(pieces.pairs), pieces.points_a,
+                                             pieces.points_b, pieces.normals_a)
+        return values, jacobian.reshape(len(pieces), -1)
+
+    def pair_distances(self, q: FloatArray, pairs: Any) -> FloatArray:
+        """The signed distances of exactly ``pairs`` at q, metres."""
+        return np.asarray(self._kernel.pair_distances(np.ascontiguousarray(q, dtype=float),
+                                                      _ints(pairs)))
+
+    def project(self, x: FloatArray, near: Linearization | None = None) -> FloatArray | None:
+        """X moved onto the feet's targets, None when they cannot be reached."""
+        moved = self._kernel.project(np.ascontiguousarray(x, dtype=float),
+                                     None if near is None else near.eq_jacobian)
+        return None if moved is None else np.asarray(moved)
+
+
+__all__ = ['ENGINES', 'Engine', 'NativeEngine', 'NativeState', 'available']

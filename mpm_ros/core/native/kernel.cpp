@@ -1,0 +1,845 @@
+// The posture problem's inner loop in C++: what mpm_ros.core.problem.PostureProblem evaluates at
+// every trial point and linearizes at every iterate, computed from the very pinocchio Model and
+// GeometryModel objects the Python terms use (passed through pinocchio's Boost.Python bindings).
+//
+// It is a second implementation of the Python terms in mpm_ros/core/terms/ (the reference):
+// the kinematics of one q (mpm_ros/core/kinematics.py), the static-torque cost with its feet
+// wrench QP (static_torque.py), the feet equalities and their projection (feet.py), the support
+// polygon (support_polygon.py), the collision pairs, their witness and probed pieces
+// (collisions.py) and the closeness term (nominal.py). test/test_native.py compares every value,
+// gradient and row with the reference. Everything that is set up once (which pairs, bounding
+// spheres, the contact rows, the polygon's edges) is computed by the Python terms and handed
+// over, so each idea has one implementation of its set-up.
+//
+// Units: metres, radians, newtons; the cost in the problem's scaled units (divided by the cost
+// scale) where the Python problem uses them.
+
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/geometry.hpp>
+#include <pinocchio/spatial.hpp>
+#include <pinocchio/algorithm/center-of-mass.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/geometry.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/algorithm/rnea-derivatives.hpp>
+#include <pinocchio/collision/distance.hpp>
+
+#include <boost/python.hpp>
+#include <boost/python/tuple.hpp>
+#include <eigenpy/eigenpy.hpp>
+
+#include <cmath>
+#include <limits>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "dual_qp.hpp"
+
+namespace bp = boost::python;
+
+namespace mpm_native {
+
+using Eigen::Index;
+using Eigen::MatrixXd;
+using Eigen::Matrix3d;
+using Eigen::Vector3d;
+using Eigen::VectorXd;
+using Eigen::VectorXi;
+using MatrixX3d = Eigen::Matrix<double, Eigen::Dynamic, 3>;
+using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using pinocchio::Data;
+using pinocchio::GeometryData;
+using pinocchio::GeometryModel;
+using pinocchio::Model;
+using pinocchio::SE3;
+
+constexpr int BASE_NV = 6;
+constexpr int SPATIAL = 6;
+constexpr double ACTIVE_MULTIPLIER = 1e-9;  // static_torque.ACTIVE_MULTIPLIER
+constexpr double REGULARIZATION = 1e-9;     // static_torque.REGULARIZATION
+constexpr double PROJECTION_TOLERANCE = 1e-10;  // feet.PROJECTION_TOLERANCE
+constexpr int PROJECTION_ITERATIONS = 30;       // feet.PROJECTION_ITERATIONS
+constexpr double PROJECTION_STEP = 0.5;         // feet.PROJECTION_STEP
+constexpr double SAME_POINT_M = 1e-4;           // collisions.SAME_POINT_M
+
+enum CostMode { CONTACT = 0, UNCONSTRAINED_WRENCH = 1, GRAVITY = 2 };
+
+// The smooth pieces of pair distances (collisions.Pieces): per piece, its pair, slot, points
+// in the two geometries' frames and the normal in the first's.
+struct Pieces {
+  VectorXi pairs, slots;
+  MatrixX3d points_a, points_b, normals_a;
+  Index size() const { return pairs.size(); }
+  void resize(Index n) {
+    pairs.resize(n);
+    slots.resize(n);
+    points_a.resize(n, 3);
+    points_b.resize(n, 3);
+    normals_a.resize(n, 3);
+  }
+};
+
+// The static torques at one q (static_torque.TorqueState).
+struct TorqueState {
+  VectorXd torques, wrenches, nu;
+  VectorXi active;
+  double slack = 0.0, value = 0.0;
+};
+
+class PostureKernel {
+ public:
+  // ``config`` holds what the Python terms set up (mpm_ros.core.native.kernel_config): the
+  // feet, the contact rows, the pairs and their culling data, the polygon, the closeness term,
+  // the cost scale and the joint bounds.
+  PostureKernel(const Model& model, const GeometryModel& geom_model,
+                const GeometryData& geom_data, const bp::dict& config)
+      : model_(model),
+        geom_model_(geom_model),
+        data_(model),
+        torque_data_(model),
+        projection_data_(model),
+        geom_data_(geom_data) {
+    auto matrix = [&](const char* key) { return MatrixXd(bp::extract<MatrixXd>(config[key])); };
+    auto vector = [&](const char* key) { return VectorXd(bp::extract<VectorXd>(config[key])); };
+    auto number = [&](const char* key) { return double(bp::extract<double>(config[key])); };
+    mode_ = static_cast<CostMode>(int(bp::extract<int>(config["mode"])));
+    contact_rows_ = matrix("contact_rows");
+    contact_offsets_ = vector("contact_offsets");
+    infeasibility_price_ = number("infeasibility_price");
+    pair_radii_ = vector("pair_radii");
+    deepest_ = vector("deepest");
+    geom_centers_ = matrix("geom_centers");
+    geom_radii_ = vector("geom_radii");
+    support_masks_ = matrix("support_masks");
+    margin_ = number("margin");
+    activation_distance_ = number("activation_distance");
+    probe_band_ = number("probe_band");
+    com_normals_ = matrix("com_normals");
+    com_offsets_ = vector("com_offsets");
+    com_margin_ = number("com_margin");
+    nominal_joints_ = vector("nominal_joints");
+    nominal_weight_ = number("nominal_weight");
+    cost_scale_ = number("cost_scale");
+    lower_ = vector("lower");
+    upper_ = vector("upper");
+    const bp::list foot_frames = bp::extract<bp::list>(config["foot_frames"]);
+    const bp::list foot_targets = bp::extract<bp::list>(config["foot_targets"]);
+    for (Index k = 0; k < bp::len(foot_frames); ++k) {
+      feet_.push_back(bp::extract<pinocchio::FrameIndex>(foot_frames[k]));
+      targets_.push_back(bp::extract<SE3>(foot_targets[k]));
+    }
+    const MatrixXd pairs = matrix("pairs"), pair_joints = matrix("pair_joints");
+    const VectorXd ground_pairs = vector("ground_pairs");
+    const Index n_pairs = pairs.rows();
+    first_.resize(n_pairs);
+    second_.resize(n_pairs);
+    joint_a_.resize(n_pairs);
+    joint_b_.resize(n_pairs);
+    ground_.resize(n_pairs);
+    for (Index k = 0; k < n_pairs; ++k) {
+      first_[k] = static_cast<int>(pairs(k, 0));
+      second_[k] = static_cast<int>(pairs(k, 1));
+      joint_a_[k] = static_cast<int>(pair_joints(k, 0));
+      joint_b_[k] = static_cast<int>(pair_joints(k, 1));
+      ground_[k] = ground_pairs(k) != 0.0;
+    }
+    centred_ = (geom_centers_.array() == 0.0).all();
+    const MatrixXd tilts = matrix("tilts");
+    for (Index k = 0; k < tilts.rows() / 3; ++k) tilts_.push_back(tilts.middleRows(3 * k, 3));
+    for (pinocchio::FrameIndex f : feet_) {
+      foot_parent_.push_back(model_.frames[f].parentJoint);
+      foot_in_joint_.push_back(model_.frames[f].placement);
+    }
+  }
+
+  // -- kinematics -------------------------------------------------------------------------
+
+  // Joint Jacobians, frame and geometry placements and the COM (with its Jacobian) at q, in
+  // data_ and geom_data_ (kinematics.KinematicsModel.at with derivatives).
+  void kinematics(const VectorXd& q) {
+    pinocchio::computeJointJacobians(model_, data_, q);
+    pinocchio::updateFramePlacements(model_, data_);
+    pinocchio::updateGeometryPlacements(model_, data_, geom_model_, geom_data_);
+    com_jacobian_ = pinocchio::jacobianCenterOfMass(model_, data_, q);
+    com_ = data_.com[0];
+    queried_ = q;
+  }
+
+  MatrixXd foot_jacobians() {
+    MatrixXd jc(SPATIAL * feet_.size(), model_.nv);
+    for (std::size_t k = 0; k < feet_.size(); ++k) {
+      pinocchio::Data::Matrix6x J = pinocchio::Data::Matrix6x::Zero(6, model_.nv);
+      pinocchio::getFrameJacobian(model_, data_, feet_[k], pinocchio::LOCAL, J);
+      jc.middleRows(SPATIAL * k, SPATIAL) = J;
+    }
+    return jc;
+  }
+
+  // -- the static-torque cost (static_torque.py) -------------------------------------------
+
+  TorqueState torque_state(const VectorXd& q, const MatrixXd& jc) {
+    TorqueState out;
+    const VectorXd gravity = pinocchio::computeGeneralizedGravity(model_, torque_data_, q);
+    if (mode_ == GRAVITY) {
+      out.torques = gravity.tail(model_.nv - BASE_NV);
+      out.value = out.torques.squaredNorm();
+      out.active.resize(0);
+      return out;
+    }
+    const MatrixXd jb = jc.leftCols(BASE_NV);
+    const MatrixXd ja = jc.rightCols(model_.nv - BASE_NV);
+    const VectorXd ga = gravity.tail(model_.nv - BASE_NV);
+    const VectorXd gb = gravity.head(BASE_NV);
+    equilibrium_least_squares(ga, gb, jb, ja, out.wrenches, out.nu);
+    double slack_squares = 0.0;
+    out.active.resize(0);
+    if (mode_ == CONTACT &&
+        !((contact_rows_ * out.wrenches).array() <= contact_offsets_.array()).all()) {
+      wrench_qp(ga, gb, jb, ja, out, slack_squares);
+    }
+    out.torques = ga - ja.transpose() * out.wrenches;
+    out.value = out.torques.squaredNorm() + infeasibility_price_ * slack_squares;
+    return out;
+  }
+
+  // λ minimizing ‖g_a − J_aᵀλ‖² under J_bᵀλ = g_b, and ν (static_torque._equilibrium_least_squares).
+  static void equilibrium_least_squares(const VectorXd& ga, const VectorXd& gb,
+                                        const MatrixXd& jb, const MatrixXd& ja,
+                                        VectorXd& wrenches, VectorXd& nu) {
+    const Index n = jb.rows();
+    MatrixXd kkt = MatrixXd::Zero(n + BASE_NV, n + BASE_NV);
+    kkt.topLeftCorner(n, n) = 2.0 * ja * ja.transpose();
+    kkt.topRightCorner(n, BASE_NV) = -jb;
+    kkt.bottomLeftCorner(BASE_NV, n) = jb.transpose();
+    VectorXd rhs(n + BASE_NV);
+    rhs << 2.0 * ja * ga, gb;
+    Eigen::PartialPivLU<MatrixXd> lu(kkt);
+    VectorXd solution = lu.solve(rhs);
+    if (!solution.allFinite() || std::abs(lu.determinant()) == 0.0)
+      solution = kkt.completeOrthogonalDecomposition().solve(rhs);
+    wrenches = solution.head(n);
+    nu = solution.tail(BASE_NV);
+  }
+
+  // The contact-wrench QP, elastic when its rows cannot all hold (static_torque._wrench_qp).
+  void wrench_qp(const VectorXd& ga, const VectorXd& gb, const MatrixXd& jb, const MatrixXd& ja,
+                 TorqueState& out, double& slack_squares) {
+    const Index n = ja.rows();
+    MatrixXd hessian = 2.0 * ja * ja.transpose();
+    hessian.diagonal().array() += REGULARIZATION * std::max(1.0, hessian.trace() / n);
+    const VectorXd linear = -2.0 * ja * ga;
+    DualQpResult qp = solve_dual_qp(hessian, linear, jb.transpose(), gb, contact_rows_,
+                                    contact_offsets_);
+    if (qp.solved) {
+      out.wrenches = qp.x;
+      // The term's ν enters its KKT system as −J_b ν (static_torque's least squares).
+      out.nu = -qp.eq_multipliers;
+      std::vector<int> active;
+      for (Index j = 0; j < qp.ineq_multipliers.size(); ++j)
+        if (qp.ineq_multipliers(j) > ACTIVE_MULTIPLIER) active.push_back(static_cast<int>(j));
+      out.active = Eigen::Map<VectorXi>(active.data(), static_cast<Index>(active.size()));
+      return;
+    }
+    // Elastic: a slack t_j >= 0 per row, priced infeasibility_price · ‖t‖².
+    const Index m = contact_offsets_.size();
+    const Index size = n + m;
+    MatrixXd P = MatrixXd::Zero(size, size);
+    P.topLeftCorner(n, n) = hessian;
+    P.bottomRightCorner(m, m) = 2.0 * infeasibility_price_ * MatrixXd::Identity(m, m);
+    VectorXd c = VectorXd::Zero(size);
+    c.head(n) = linear;
+    MatrixXd A_eq = MatrixXd::Zero(BASE_NV, size);
+    A_eq.leftCols(n) = jb.transpose();
+    MatrixXd A_in = MatrixXd::Zero(2 * m, size);
+    A_in.topLeftCorner(m, n) = contact_rows_;
+    A_in.topRightCorner(m, m) = -MatrixXd::Identity(m, m);
+    A_in.bottomRightCorner(m, m) = -MatrixXd::Identity(m, m);  // t >= 0
+    VectorXd b_in = VectorXd::Zero(2 * m);
+    b_in.head(m) = contact_offsets_;
+    DualQpResult soft = solve_dual_qp(P, c, A_eq, gb, A_in, b_in);
+    if (!soft.solved) {
+      out.wrenches = VectorXd::Constant(n, std::numeric_limits<double>::quiet_NaN());
+      out.nu = VectorXd::Constant(BASE_NV, std::numeric_limits<double>::quiet_NaN());
+      out.active.resize(0);
+      out.slack = std::numeric_limits<double>::infinity();
+      slack_squares = std::numeric_limits<double>::infinity();
+      return;
+    }
+    out.wrenches = soft.x.head(n);
+    out.nu = -soft.eq_multipliers;
+    std::vector<int> active;
+    for (Index j = 0; j < m; ++j)
+      if (soft.ineq_multipliers(j) > ACTIVE_MULTIPLIER) active.push_back(static_cast<int>(j));
+    out.active = Eigen::Map<VectorXi>(active.data(), static_cast<Index>(active.size()));
+    const VectorXd slacks = soft.x.tail(m).cwiseMax(0.0);
+    out.slack = slacks.sum();
+    slack_squares = slacks.squaredNorm();
+  }
+
+  // The feet wrenches as external forces on their parent joints (StaticTorque.joint_forces).
+  pinocchio::container::aligned_vector<pinocchio::Force> joint_forces(const VectorXd& wrenches) {
+    pinocchio::container::aligned_vector<pinocchio::Force> fext(
+        model_.njoints, pinocchio::Force::Zero());
+    for (std::size_t k = 0; k < feet_.size(); ++k) {
+      const pinocchio::Force wrench(wrenches.segment<3>(SPATIAL * k),
+                                    wrenches.segment<3>(SPATIAL * k + 3));
+      fext[foot_parent_[k]] += foot_in_joint_[k].act(wrench);
+    }
+    return fext;
+  }
+
+  // -- collisions (collisions.py) ----------------------------------------------------------
+
+  Vector3d geometry_center(Index g) const {
+    const SE3& placement = geom_data_.oMg[g];
+    if (centred_) return placement.translation();
+    return placement.act(Vector3d(geom_centers_.row(g).transpose()));
+  }
+
+  bool answered(int pair, double distance) const {
+    return std::isfinite(distance) && distance >= deepest_(pair);
+  }
+
+  // The bounding-sphere piece of a pair in the world (collisions._sphere_pieces).
+  void sphere_piece(int pair, Vector3d& a, Vector3d& b, Vector3d& normal, double& gap) const {
+    const int ga = first_[pair], gb = second_[pair];
+    const Vector3d ca = geometry_center(ga), cb = geometry_center(gb);
+    const Vector3d d = cb - ca;
+    const double length = d.norm();
+    const Vector3d down(0.0, 0.0, -1.0);
+    normal = length > 0.0 ? Vector3d(d / std::max(length, 1e-300)) : down;
+    if (ground_[pair]) normal = down;
+    a = ca + geom_radii_(ga) * normal;
+    b = cb - geom_radii_(gb) * normal;
+    if (ground_[pair]) b = Vector3d(a.x(), a.y(), 0.0);
+    gap = ground_[pair] ? a.z() : length - geom_radii_(ga) - geom_radii_(gb);
+  }
+
+  // The pairs whose bounding spheres are within reach (collisions.Collisions.candidates).
+  std::vector<int> candidates(double reach) const {
+    std::vector<int> out;
+    for (Index k = 0; k < static_cast<Index>(first_.size()); ++k) {
+      const Vector3d gap = geometry_center(first_[k]) - geometry_center(second_[k]);
+      const double clearance = ground_[k] ? gap.z() - pair_radii_(k) : gap.norm() - pair_radii_(k);
+      if (clearance < reach) out.push_back(static_cast<int>(k));
+    }
+    return out;
+  }
+
+  double distance(int pair) {
+    const double d = pinocchio::computeDistance(geom_model_, geom_data_, pair).min_distance;
+    if (answered(pair, d)) return d;
+    Vector3d a, b, n;
+    double gap;
+    sphere_piece(pair, a, b, n, gap);
+    return gap;
+  }
+
+  // The witness piece of a pair whose distance was just queried (collisions.witnesses).
+  void witness(int pair, Pieces& out, Index row) const {
+    const coal::DistanceResult& result = geom_data_.distanceResults[pair];
+    Vector3d a = result.nearest_points[0], b = result.nearest_points[1], n = result.normal;
+    if (!answered(pair, result.min_distance) || !a.allFinite() || !b.allFinite() ||
+        !n.allFinite()) {
+      double gap;
+      sphere_piece(pair, a, b, n, gap);
+    }
+    const SE3& pa = geom_data_.oMg[first_[pair]];
+    const SE3& pb = geom_data_.oMg[second_[pair]];
+    out.pairs(row) = pair;
+    out.slots(row) = 0;
+    out.points_a.row(row) = (pa.rotation().transpose() * (a - pa.translation())).transpose();
+    out.points_b.row(row) = (pb.rotation().transpose() * (b - pb.translation())).transpose();
+    out.normals_a.row(row) = (pa.rotation().transpose() * n).transpose();
+  }
+
+  // Each piece's row margin − φ and its gradient (collisions.Collisions.rows), with data_ at q.
+  void piece_rows(const Pieces& pieces, VectorXd& values, MatrixXd& jacobian) const {
+    const Index n = pieces.size();
+    values.resize(n);
+    jacobian.resize(n, model_.nv);
+    for (Index i = 0; i < n; ++i) {
+      const int pair = pieces.pairs(i);
+      const SE3& pa = geom_data_.oMg[first_[pair]];
+      const SE3& pb = geom_data_.oMg[second_[pair]];
+      const Vector3d a = pa.rotation() * pieces.points_a.row(i).transpose() + pa.translation();
+      const Vector3d b = pb.rotation() * pieces.points_b.row(i).transpose() + pb.translation();
+      const Vector3d normal = pa.rotation() * pieces.normals_a.row(i).transpose();
+      values(i) = margin_ - normal.dot(b - a);
+      const Eigen::RowVectorXd linear = normal.transpose() * data_.J.topRows<3>();
+      const Vector3d ang_a = a.cross(normal) - normal.cross(b - a);
+      const Vector3d ang_b = b.cross(normal);
+      const Eigen::RowVectorXd row_a =
+          (linear + ang_a.transpose() * data_.J.bottomRows<3>()).cwiseProduct(
+              support_masks_.row(joint_a_[pair]));
+      const Eigen::RowVectorXd row_b =
+          (linear + ang_b.transpose() * data_.J.bottomRows<3>()).cwiseProduct(
+              support_masks_.row(joint_b_[pair]));
+      jacobian.row(i) = row_a - row_b;
+    }
+  }
+
+  // The probed pieces of the pairs within the probe band (collisions.Collisions.probe).
+  Pieces probe(const VectorXi& pairs, const VectorXd& distances, const Pieces& witnesses) {
+    std::vector<int> found_pair, found_slot;
+    std::vector<Vector3d> found_a, found_b, found_n;
+    for (Index i = 0; i < pairs.size(); ++i) {
+      if (!(distances(i) < margin_ + probe_band_)) continue;
+      const int k = pairs(i);
+      const SE3 first = geom_data_.oMg[first_[k]];
+      const SE3 second = geom_data_.oMg[second_[k]];
+      const Vector3d b_world = second.act(Vector3d(witnesses.points_b.row(i).transpose()));
+      const Vector3d normal = first.rotation() * witnesses.normals_a.row(i).transpose();
+      const Matrix3d frame = tangent_frame(normal);
+      std::vector<std::pair<Vector3d, Vector3d>> known{
+          {witnesses.points_a.row(i).transpose(), witnesses.points_b.row(i).transpose()}};
+      for (std::size_t slot = 0; slot < tilts_.size(); ++slot) {
+        const Matrix3d rotation = frame * tilts_[slot] * frame.transpose();
+        const SE3 tilted(rotation * second.rotation(),
+                         rotation * (second.translation() - b_world) + b_world);
+        geom_data_.oMg[second_[k]] = tilted;
+        const coal::DistanceResult& result =
+            pinocchio::computeDistance(geom_model_, geom_data_, k);
+        if (!answered(k, result.min_distance)) continue;
+        const Vector3d point_a = first.actInv(Vector3d(result.nearest_points[0]));
+        const Vector3d point_b = tilted.actInv(Vector3d(result.nearest_points[1]));
+        bool seen = false;
+        for (const auto& ab : known)
+          seen = seen || ((point_a - ab.first).cwiseAbs().maxCoeff() < SAME_POINT_M &&
+                          (point_b - ab.second).cwiseAbs().maxCoeff() < SAME_POINT_M);
+        if (seen) continue;
+        known.emplace_back(point_a, point_b);
+        found_pair.push_back(k);
+        found_slot.push_back(static_cast<int>(slot) + 1);
+        found_a.push_back(point_a);
+        found_b.push_back(point_b);
+        found_n.push_back(first.rotation().transpose() * Vector3d(result.normal));
+      }
+      geom_data_.oMg[second_[k]] = second;
+    }
+    Pieces out;
+    out.resize(static_cast<Index>(found_pair.size()));
+    for (std::size_t j = 0; j < found_pair.size(); ++j) {
+      out.pairs(j) = found_pair[j];
+      out.slots(j) = found_slot[j];
+      out.points_a.row(j) = found_a[j].transpose();
+      out.points_b.row(j) = found_b[j].transpose();
+      out.normals_a.row(j) = found_n[j].transpose();
+    }
+    return out;
+  }
+
+  static Matrix3d tangent_frame(const Vector3d& normal) {
+    Vector3d t1 = std::abs(normal.x()) < 0.9 ? Vector3d(0.0, normal.z(), -normal.y())
+                                             : Vector3d(-normal.z(), 0.0, normal.x());
+    t1 /= std::sqrt(t1.dot(t1));
+    const Vector3d t2(normal.y() * t1.z() - normal.z() * t1.y(),
+                      normal.z() * t1.x() - normal.x() * t1.z(),
+                      normal.x() * t1.y() - normal.y() * t1.x());
+    Matrix3d frame;
+    frame << t1, t2, normal;
+    return frame;
+  }
+
+  // -- feet (feet.py) ----------------------------------------------------------------------
+
+  VectorXd feet_values(const Data& data) const {
+    VectorXd out(SPATIAL * feet_.size());
+    for (std::size_t k = 0; k < feet_.size(); ++k)
+      out.segment<6>(SPATIAL * k) = pinocchio::log6(targets_[k].actInv(data.oMf[feet_[k]])).toVector();
+    return out;
+  }
+
+  MatrixXd feet_jacobian(Data& data, const MatrixXd* local = nullptr) {
+    MatrixXd out(SPATIAL * feet_.size(), model_.nv);
+    for (std::size_t k = 0; k < feet_.size(); ++k) {
+      pinocchio::Data::Matrix6x J = pinocchio::Data::Matrix6x::Zero(6, model_.nv);
+      if (local)
+        J = local->middleRows(SPATIAL * k, SPATIAL);
+      else
+        pinocchio::getFrameJacobian(model_, data, feet_[k], pinocchio::LOCAL, J);
+      pinocchio::Data::Matrix6 Jlog;
+      pinocchio::Jlog6(targets_[k].actInv(data.oMf[feet_[k]]), Jlog);
+      out.middleRows(SPATIAL * k, SPATIAL) = Jlog * J;
+    }
+    return out;
+  }
+
+  // h(q) from the forward kinematics of the feet only (FeetProjection._feet_error).
+  VectorXd feet_error(const VectorXd& q) {
+    pinocchio::forwardKinematics(model_, projection_data_, q);
+    VectorXd out(SPATIAL * feet_.size());
+    for (std::size_t k = 0; k < feet_.size(); ++k) {
+      const SE3& placement = pinocchio::updateFramePlacement(model_, projection_data_, feet_[k]);
+      out.segment<6>(SPATIAL * k) = pinocchio::log6(targets_[k].actInv(placement)).toVector();
+    }
+    return out;
+  }
+
+  // x ⊕ dx, joints clipped to their bounds (PostureProblem.integrate).
+  VectorXd integrate(const VectorXd& q, const VectorXd& dq) const {
+    VectorXd out = pinocchio::integrate(model_, q, dq);
+    const Index nj = lower_.size();
+    out.tail(nj) = out.tail(nj).cwiseMax(lower_).cwiseMin(upper_);
+    return out;
+  }
+
+  // The map h ↦ −Jᵀ(JJᵀ + δI)⁻¹h with joints at a bound held (FeetProjection._feet_step).
+  struct FeetStep {
+    const PostureKernel* kernel;
+    MatrixXd jacobian;
+    double damping;
+    std::vector<bool> at_lower, at_upper;
+    std::map<std::vector<bool>, std::pair<bool, MatrixXd>>* inverses;
+    std::map<std::vector<bool>, std::pair<bool, MatrixXd>> own;
+
+    const std::pair<bool, MatrixXd>& inverse(const std::vector<bool>& free) {
+      auto& known = inverses ? *inverses : own;
+      auto found = known.find(free);
+      if (found != known.end()) return found->second;
+      Index count = 0;
+      for (bool f : free) count += f;
+      MatrixXd rows(jacobian.rows(), count);
+      for (Index j = 0, c = 0; j < static_cast<Index>(free.size()); ++j)
+        if (free[j]) rows.col(c++) = jacobian.col(j);
+      MatrixXd gram = rows * rows.transpose();
+      gram.diagonal().array() += damping;
+      // As numpy.linalg.inv: only an exactly singular matrix fails (non-finite entries).
+      std::pair<bool, MatrixXd> entry{false, rows.transpose() * gram.partialPivLu().inverse()};
+      entry.first = entry.second.allFinite();
+      return known.emplace(free, entry).first->second;
+    }
+
+    bool valid() { return inverse(std::vector<bool>(jacobian.cols(), true)).first; }
+
+    VectorXd operator()(const VectorXd& error) {
+      const Index nv = jacobian.cols();
+      const VectorXd move = -inverse(std::vector<bool>(nv, true)).second * error;
+      std::vector<bool> free(nv, true);
+      bool pushed = false;
+      for (Index j = 0; j < nv; ++j) {
+        if ((at_lower[j] && move(j) < 0.0) || (at_upper[j] && move(j) > 0.0)) {
+          free[j] = false;
+          pushed = true;
+        }
+      }
+      if (!pushed) return move;
+      VectorXd held = VectorXd::Zero(nv);
+      const auto& reduced = inverse(free);
+      if (reduced.first) {
+        const VectorXd part = -reduced.second * error;
+        for (Index j = 0, c = 0; j < nv; ++j)
+          if (free[j]) held(j) = part(c++);
+      }
+      return held;
+    }
+  };
+
+  FeetStep feet_step(const MatrixXd& jacobian, const VectorXd& q, double damping,
+                     std::map<std::vector<bool>, std::pair<bool, MatrixXd>>* inverses) const {
+    FeetStep step{this, jacobian, damping, {}, {}, inverses, {}};
+    const Index nv = model_.nv, nq_base = model_.nq - lower_.size();
+    step.at_lower.assign(nv, false);
+    step.at_upper.assign(nv, false);
+    for (Index j = 0; j < lower_.size(); ++j) {
+      step.at_lower[BASE_NV + j] = q(nq_base + j) <= lower_(j);
+      step.at_upper[BASE_NV + j] = q(nq_base + j) >= upper_(j);
+    }
+    return step;
+  }
+
+  // x moved onto both feet's targets, or None (FeetProjection.project).
+  bp::object project(const VectorXd& x, const bp::object& near) {
+    VectorXd q = x;
+    VectorXd error = feet_error(q);
+    double worst = error.cwiseAbs().maxCoeff();
+    if (!near.is_none() && std::isfinite(worst)) {
+      const MatrixXd jacobian = bp::extract<MatrixXd>(near);
+      if (!(chord_jacobian_.rows() == jacobian.rows() && chord_jacobian_.cols() == jacobian.cols() &&
+            chord_jacobian_ == jacobian)) {
+        chord_jacobian_ = jacobian;
+        chord_inverses_.clear();
+      }
+      FeetStep chord = feet_step(chord_jacobian_, q, 0.0, &chord_inverses_);
+      const bool usable = chord.valid();
+      for (int it = 0; it < PROJECTION_ITERATIONS; ++it) {
+        if (worst <= PROJECTION_TOLERANCE || !usable) break;
+        const VectorXd moved = integrate(q, chord(error));
+        const VectorXd moved_error = feet_error(moved);
+        const double moved_worst = moved_error.cwiseAbs().maxCoeff();
+        if (!(moved_worst <= 0.5 * worst)) break;
+        q = moved;
+        error = moved_error;
+        worst = moved_worst;
+      }
+    }
+    double damping = 1e-9;
+    for (int it = 0; it < PROJECTION_ITERATIONS; ++it) {
+      if (!std::isfinite(worst)) return bp::object();
+      if (worst <= PROJECTION_TOLERANCE) return bp::object(q);
+      pinocchio::computeJointJacobians(model_, projection_data_, q);
+      pinocchio::updateFramePlacements(model_, projection_data_);
+      const MatrixXd jacobian = feet_jacobian(projection_data_);
+      bool accepted = false;
+      while (damping < 1e3) {
+        FeetStep step = feet_step(jacobian, q, damping, nullptr);
+        if (!step.valid()) return bp::object();
+        VectorXd move = step(error);
+        const double longest = move.cwiseAbs().maxCoeff();
+        if (longest > PROJECTION_STEP) move *= PROJECTION_STEP / longest;
+        const VectorXd moved = integrate(q, move);
+        const VectorXd moved_error = feet_error(moved);
+        const double moved_worst = moved_error.cwiseAbs().maxCoeff();
+        if (moved_worst < worst) {
+          q = moved;
+          error = moved_error;
+          worst = moved_worst;
+          damping = std::max(1e-9, 0.1 * damping);
+          accepted = true;
+          break;
+        }
+        damping *= 10.0;
+      }
+      if (!accepted) return bp::object();
+    }
+    return worst <= PROJECTION_TOLERANCE ? bp::object(q) : bp::object();
+  }
+
+  // -- the problem's protocol ----------------------------------------------------------------
+
+  // Values at q (PostureProblem.evaluate): (cost, eq, group_values, pairs, distances,
+  // torques, wrenches, nu, active, slack, torque_value, witness pieces...).
+  bp::tuple evaluate(const VectorXd& q) {
+    kinematics(q);
+    const MatrixXd jc = foot_jacobians();
+    TorqueState torque = torque_state(q, jc);
+    const VectorXd deviation = q.tail(nominal_joints_.size()) - nominal_joints_;
+    const double closeness = nominal_weight_ * deviation.squaredNorm();
+    const double reach = margin_ + activation_distance_;
+    std::vector<int> near;
+    std::vector<double> near_distances;
+    for (int k : candidates(reach)) {
+      const double d = distance(k);
+      if (d < reach) {
+        near.push_back(k);
+        near_distances.push_back(d);
+      }
+    }
+    const Index n_near = static_cast<Index>(near.size());
+    Pieces witnesses;
+    witnesses.resize(n_near);
+    VectorXi pairs(n_near);
+    VectorXd distances(n_near);
+    for (Index i = 0; i < n_near; ++i) {
+      pairs(i) = near[i];
+      distances(i) = near_distances[i];
+      witness(near[i], witnesses, i);
+    }
+    const Index n_com = com_offsets_.size();
+    VectorXd groups(n_com + n_near);
+    groups.head(n_com) = com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
+    groups.tail(n_near) = (margin_ - distances.array()).matrix();
+    const double cost = (torque.value + closeness) / cost_scale_;
+    return bp::make_tuple(cost, feet_values(data_), groups, pairs, distances, torque.torques,
+                          torque.wrenches, torque.nu, torque.active, torque.slack, torque.value,
+                          bp::make_tuple(witnesses.pairs, witnesses.points_a, witnesses.points_b,
+                                         witnesses.normals_a));
+  }
+
+  // The torque cost's gradient (and Gauss–Newton residual Jacobian R) at q with the state's
+  // wrenches held (StaticTorque.linearize).
+  void torque_derivatives(const VectorXd& q, const MatrixXd& jc, const VectorXd& torques,
+                          const VectorXd& wrenches, const VectorXd& nu, const VectorXi& active,
+                          bool curvature, VectorXd& gradient, MatrixXd& residual) {
+    const Index nv = model_.nv;
+    if (mode_ == GRAVITY) {
+      MatrixXd dg = MatrixXd::Zero(nv, nv);
+      pinocchio::computeGeneralizedGravityDerivatives(model_, torque_data_, q, dg);
+      const MatrixXd tau_jac = dg.bottomRows(nv - BASE_NV);
+      gradient = 2.0 * tau_jac.transpose() * torques;
+      residual = curvature ? tau_jac : MatrixXd(0, nv);
+      return;
+    }
+    MatrixXd dr = MatrixXd::Zero(nv, nv);
+    pinocchio::computeStaticTorqueDerivatives(model_, torque_data_, q, joint_forces(wrenches), dr);
+    VectorXd weights(nv);
+    weights << nu, 2.0 * torques;
+    gradient = dr.transpose() * weights;
+    if (!curvature) {
+      residual.resize(0, nv);
+      return;
+    }
+    // R = ∂τ/∂q − J_aᵀ M with δλ = M dq (StaticTorque._reduced_residual).
+    const MatrixXd jb = jc.leftCols(BASE_NV);
+    const MatrixXd ja = jc.rightCols(nv - BASE_NV);
+    const Index n = ja.rows(), m = active.size();
+    MatrixXd held(m, contact_rows_.cols());
+    for (Index i = 0; i < m; ++i) held.row(i) = contact_rows_.row(active(i));
+    MatrixXd kkt = MatrixXd::Zero(n + BASE_NV + m, n + BASE_NV + m);
+    kkt.topLeftCorner(n, n) = 2.0 * ja * ja.transpose();
+    kkt.block(0, n, n, BASE_NV) = -jb;
+    kkt.block(0, n + BASE_NV, n, m) = held.transpose();
+    kkt.block(n, 0, BASE_NV, n) = jb.transpose();
+    kkt.block(n + BASE_NV, 0, m, n) = held;
+    const MatrixXd tau_jac = dr.bottomRows(nv - BASE_NV);
+    MatrixXd rhs = MatrixXd::Zero(n + BASE_NV + m, nv);
+    rhs.topRows(n) = 2.0 * ja * tau_jac;
+    rhs.middleRows(n, BASE_NV) = dr.topRows(BASE_NV);
+    Eigen::PartialPivLU<MatrixXd> lu(kkt);
+    MatrixXd response = lu.solve(rhs);
+    if (!response.allFinite() || std::abs(lu.determinant()) == 0.0)
+      response = kkt.completeOrthogonalDecomposition().solve(rhs);
+    residual = tau_jac - ja.transpose() * response.topRows(n);
+  }
+
+  // Derivatives at q (PostureProblem.linearize) for the given torque state and pieces:
+  // (gradient, curvature or None, eq_jacobian, com_values, com_jacobian, piece_values,
+  // piece_jacobian), the cost's in scaled units.
+  bp::tuple linearize(const VectorXd& q, const VectorXd& torques, const VectorXd& wrenches,
+                      const VectorXd& nu, const VectorXi& active, const VectorXi& piece_pairs,
+                      const MatrixXd& points_a, const MatrixXd& points_b,
+                      const MatrixXd& normals_a, bool curvature) {
+    if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
+    const MatrixXd jc = foot_jacobians();
+    VectorXd gradient;
+    MatrixXd residual;
+    torque_derivatives(q, jc, torques, wrenches, nu, active, curvature, gradient, residual);
+    const Index nj = nominal_joints_.size();
+    gradient.tail(nj) += 2.0 * nominal_weight_ * (q.tail(nj) - nominal_joints_);
+    gradient /= cost_scale_;
+    bp::object model;
+    if (curvature) {
+      MatrixXd gauss_newton = 2.0 * residual.transpose() * residual;
+      if (nominal_weight_ > 0.0)
+        gauss_newton.bottomRightCorner(nj, nj).diagonal().array() += 2.0 * nominal_weight_;
+      model = bp::object(MatrixXd(gauss_newton / cost_scale_));
+    }
+    const MatrixXd eq_jacobian = feet_jacobian(data_, &jc);
+    const Index n_com = com_offsets_.size();
+    const VectorXd com_values =
+        com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
+    const MatrixXd com_jacobian = com_normals_ * com_jacobian_.topRows<2>();
+    (void)n_com;
+    Pieces pieces;
+    pieces.pairs = piece_pairs;
+    pieces.slots = VectorXi::Zero(piece_pairs.size());
+    pieces.points_a = points_a;
+    pieces.points_b = points_b;
+    pieces.normals_a = normals_a;
+    VectorXd piece_values;
+    MatrixXd piece_jacobian;
+    piece_rows(pieces, piece_values, piece_jacobian);
+    return bp::make_tuple(gradient, model, eq_jacobian, com_values, com_jacobian, piece_values,
+                          piece_jacobian);
+  }
+
+  // Rows of pieces at q (Collisions.rows): (values, jacobian).
+  bp::tuple rows(const VectorXd& q, const VectorXi& piece_pairs, const MatrixXd& points_a,
+                 const MatrixXd& points_b, const MatrixXd& normals_a) {
+    if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
+    Pieces pieces;
+    pieces.pairs = piece_pairs;
+    pieces.slots = VectorXi::Zero(piece_pairs.size());
+    pieces.points_a = points_a;
+    pieces.points_b = points_b;
+    pieces.normals_a = normals_a;
+    VectorXd values;
+    MatrixXd jacobian;
+    piece_rows(pieces, values, jacobian);
+    return bp::make_tuple(values, jacobian);
+  }
+
+  // The probed pieces at q for the pairs (with their distances and witness pieces).
+  bp::tuple probe_pieces(const VectorXd& q, const VectorXi& pairs, const VectorXd& distances,
+                         const MatrixXd& points_a, const MatrixXd& points_b,
+                         const MatrixXd& normals_a) {
+    if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
+    Pieces witnesses;
+    witnesses.pairs = pairs;
+    witnesses.slots = VectorXi::Zero(pairs.size());
+    witnesses.points_a = points_a;
+    witnesses.points_b = points_b;
+    witnesses.normals_a = normals_a;
+    const Pieces found = probe(pairs, distances, witnesses);
+    return bp::make_tuple(found.pairs, found.slots, found.points_a, found.points_b,
+                          found.normals_a);
+  }
+
+  // Distances of exactly these pairs at q (Collisions.evaluate_pairs).
+  VectorXd pair_distances(const VectorXd& q, const VectorXi& pairs) {
+    if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
+    VectorXd out(pairs.size());
+    for (Index i = 0; i < pairs.size(); ++i) out(i) = distance(pairs(i));
+    return out;
+  }
+
+  VectorXd integrate_py(const VectorXd& q, const VectorXd& dq) const { return integrate(q, dq); }
+
+ private:
+  Model model_;
+  GeometryModel geom_model_;
+  Data data_, torque_data_, projection_data_;
+  GeometryData geom_data_;
+  CostMode mode_ = CONTACT;
+  MatrixXd contact_rows_;
+  VectorXd contact_offsets_;
+  double infeasibility_price_ = 1.0;
+  std::vector<pinocchio::FrameIndex> feet_;
+  std::vector<SE3> targets_;
+  std::vector<pinocchio::JointIndex> foot_parent_;
+  std::vector<SE3> foot_in_joint_;
+  std::vector<int> first_, second_, joint_a_, joint_b_;
+  std::vector<bool> ground_;
+  VectorXd pair_radii_, deepest_;
+  MatrixXd geom_centers_;
+  VectorXd geom_radii_;
+  bool centred_ = false;
+  MatrixXd support_masks_;
+  double margin_ = 0.0, activation_distance_ = 0.0, probe_band_ = 0.0;
+  std::vector<Matrix3d> tilts_;
+  MatrixXd com_normals_;
+  VectorXd com_offsets_;
+  double com_margin_ = 0.0;
+  VectorXd nominal_joints_;
+  double nominal_weight_ = 0.0, cost_scale_ = 1.0;
+  VectorXd lower_, upper_;
+  // Kinematics of the last q (data_, geom_data_): linearize reuses them at an evaluated point.
+  VectorXd queried_;
+  Vector3d com_;
+  MatrixXd com_jacobian_;
+  MatrixXd chord_jacobian_;
+  std::map<std::vector<bool>, std::pair<bool, MatrixXd>> chord_inverses_;
+};
+
+// The dual QP on its own, for the tests against DAQP: (solved, x, ν, μ, iterations).
+bp::tuple dual_qp(const MatrixXd& H, const VectorXd& c, const MatrixXd& A_eq,
+                  const VectorXd& b_eq, const MatrixXd& A_in, const VectorXd& b_in) {
+  const DualQpResult r = solve_dual_qp(H, c, A_eq, b_eq, A_in, b_in);
+  return bp::make_tuple(r.solved, r.x, r.eq_multipliers, r.ineq_multipliers, r.iterations);
+}
+
+}  // namespace mpm_native
+
+BOOST_PYTHON_MODULE(_native) {
+  using mpm_native::PostureKernel;
+  eigenpy::enableEigenPy();
+  eigenpy::enableEigenPySpecific<Eigen::VectorXi>();
+  bp::class_<PostureKernel, boost::noncopyable>(
+      "PostureKernel",
+      "The posture problem's evaluation, linearization and feet projection in C++ "
+      "(mpm_ros.core.native).",
+      bp::init<const pinocchio::Model&, const pinocchio::GeometryModel&,
+               const pinocchio::GeometryData&, const bp::dict&>())
+      .def("evaluate", &PostureKernel::evaluate)
+      .def("linearize", &PostureKernel::linearize)
+      .def("rows", &PostureKernel::rows)
+      .def("probe", &PostureKernel::probe_pieces)
+      .def("pair_distances", &PostureKernel::pair_distances)
+      .def("project", &PostureKernel::project)
+      .def("integrate", &PostureKernel::integrate_py);
+  bp::def("dual_qp", &mpm_native::dual_qp);
+}
