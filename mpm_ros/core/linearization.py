@@ -11,7 +11,7 @@ without importing the others.
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
+from functools import cached_property
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -43,26 +43,26 @@ class Evaluation:
     group_values: FloatArray
     state: Any = None
 
-    @property
+    # The merit and the line search read these several times per point: computed once each.
+    @cached_property
     def violation(self) -> float:
         """‖h‖₁ + Σ_k max(g_k, 0)."""
         return float(np.abs(self.eq).sum() + np.maximum(self.group_values, 0.0).sum())
 
-    @property
+    @cached_property
     def eq_violation(self) -> float:
         """‖h‖∞."""
         return float(np.abs(self.eq).max(initial=0.0))
 
-    @property
+    @cached_property
     def ineq_violation(self) -> float:
         """max(0, max_k g_k)."""
         return float(max(0.0, self.group_values.max(initial=0.0)))
 
-    @property
+    @cached_property
     def finite(self) -> bool:
         """Every value is finite."""
-        return bool(math.isfinite(self.cost) and np.all(np.isfinite(self.eq))
-                    and np.all(np.isfinite(self.group_values)))
+        return _all_finite(self.cost, self.eq, self.group_values)
 
 
 @dataclass(frozen=True)
@@ -97,13 +97,18 @@ class Linearization:
         """The point."""
         return self.evaluation.x
 
-    @property
+    @cached_property
     def finite(self) -> bool:
         """Values and derivatives are finite."""
         arrays = [self.gradient, self.eq_jacobian, self.ineq, self.ineq_jacobian]
         if self.curvature is not None:
             arrays.append(self.curvature)
-        return self.evaluation.finite and all(bool(np.all(np.isfinite(a))) for a in arrays)
+        return self.evaluation.finite and _all_finite(*arrays)
+
+
+def _all_finite(*values: float | FloatArray) -> bool:
+    """Every entry of every value is finite."""
+    return all(bool(np.isfinite(v).all()) for v in values)
 
 
 class SqpProblem(Protocol):

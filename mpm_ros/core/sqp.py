@@ -239,12 +239,16 @@ def lagrangian_gradient(lin: Linearization, sign: float, eq_multipliers: FloatAr
                         row_multipliers: dict[int, float]) -> FloatArray:
     """±∇f + J_hᵀν + Σ_r μ_r ∇g_r over the rows of ``lin`` whose key has a multiplier."""
     grad = sign * lin.gradient + lin.eq_jacobian.T @ eq_multipliers
-    if row_multipliers:
-        for row, key in enumerate(lin.ineq_keys):
-            mu = row_multipliers.get(int(key))
-            if mu is not None:
-                grad = grad + mu * lin.ineq_jacobian[row]
-    return grad
+    if not row_multipliers:
+        return np.asarray(grad)
+    keys = np.fromiter(row_multipliers.keys(), dtype=np.int64, count=len(row_multipliers))
+    values = np.fromiter(row_multipliers.values(), dtype=float, count=len(row_multipliers))
+    order = np.argsort(keys)
+    keys, values = keys[order], values[order]
+    # Each row's multiplier by its key (0 where the key has none).
+    found = np.minimum(np.searchsorted(keys, lin.ineq_keys), keys.size - 1)
+    mu = np.where(keys[found] == lin.ineq_keys, values[found], 0.0)
+    return np.asarray(grad + lin.ineq_jacobian.T @ mu)
 
 
 def damped_bfgs(B: FloatArray, s: FloatArray, y: FloatArray,
@@ -277,8 +281,10 @@ def _well_conditioned(B: FloatArray, floor: float, condition: float = 1e8) -> Fl
     λ_low); only a failed one pays for the eigendecomposition.
     """
     lowest = max(float(np.trace(B)) / condition, 1e-3 * floor)
+    shifted = B.copy()
+    shifted.flat[::B.shape[0] + 1] -= lowest
     try:
-        np.linalg.cholesky(B - lowest * np.eye(B.shape[0]))
+        np.linalg.cholesky(shifted)
         return B
     except np.linalg.LinAlgError:
         values, vectors = np.linalg.eigh(B)
@@ -287,12 +293,13 @@ def _well_conditioned(B: FloatArray, floor: float, condition: float = 1e8) -> Fl
 
 def group_model(lin: Linearization, rows: FloatArray) -> dict[int, float]:
     """Each group's model value: the largest of its rows (pieces)."""
-    model: dict[int, float] = {}
-    for key, value in zip(lin.ineq_groups, rows):
-        key = int(key)
-        if value > model.get(key, -math.inf):
-            model[key] = float(value)
-    return model
+    order = np.argsort(lin.ineq_groups, kind='stable')
+    groups = lin.ineq_groups[order]
+    if not groups.size:
+        return {}
+    starts = np.flatnonzero(np.concatenate([[True], groups[1:] != groups[:-1]]))
+    largest = np.maximum.reduceat(rows[order], starts)
+    return dict(zip(groups[starts].tolist(), largest.tolist()))
 
 
 @dataclass

@@ -31,6 +31,8 @@
 #include <boost/python/tuple.hpp>
 #include <eigenpy/eigenpy.hpp>
 
+#include <array>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -81,6 +83,35 @@ struct Pieces {
     points_b.resize(n, 3);
     normals_a.resize(n, 3);
   }
+};
+
+// Where the kernel's time goes, for mpm-speed's per-iteration table: accumulated wall time and
+// calls per part (a steady_clock read costs ~20 ns, against parts of microseconds).
+enum Part { KINEMATICS, TORQUES, WRENCH_QP, DISTANCES, PROBES, TORQUE_DERIVATIVES, ROWS,
+            FEET_COM, PROJECTION, PART_COUNT };
+constexpr std::array<const char*, PART_COUNT> PART_NAMES{
+    "kinematics", "torques", "wrench_qp", "distances", "probes", "torque_derivatives", "rows",
+    "feet_com", "projection"};
+
+struct Timers {
+  std::array<double, PART_COUNT> seconds{};
+  std::array<long, PART_COUNT> calls{};
+};
+
+class Scope {
+ public:
+  Scope(Timers& timers, Part part)
+      : timers_(timers), part_(part), start_(std::chrono::steady_clock::now()) {}
+  ~Scope() {
+    timers_.seconds[part_] +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+    timers_.calls[part_] += 1;
+  }
+
+ private:
+  Timers& timers_;
+  Part part_;
+  std::chrono::steady_clock::time_point start_;
 };
 
 // The static torques at one q (static_torque.TorqueState).
@@ -161,6 +192,7 @@ class PostureKernel {
   // Joint Jacobians, frame and geometry placements and the COM (with its Jacobian) at q, in
   // data_ and geom_data_ (kinematics.KinematicsModel.at with derivatives).
   void kinematics(const VectorXd& q) {
+    Scope scope(timers_, KINEMATICS);
     pinocchio::computeJointJacobians(model_, data_, q);
     pinocchio::updateFramePlacements(model_, data_);
     pinocchio::updateGeometryPlacements(model_, data_, geom_model_, geom_data_);
@@ -182,6 +214,7 @@ class PostureKernel {
   // -- the static-torque cost (static_torque.py) -------------------------------------------
 
   TorqueState torque_state(const VectorXd& q, const MatrixXd& jc) {
+    Scope scope(timers_, TORQUES);
     TorqueState out;
     const VectorXd gravity = pinocchio::computeGeneralizedGravity(model_, torque_data_, q);
     if (mode_ == GRAVITY) {
@@ -228,6 +261,7 @@ class PostureKernel {
   // The contact-wrench QP, elastic when its rows cannot all hold (static_torque._wrench_qp).
   void wrench_qp(const VectorXd& ga, const VectorXd& gb, const MatrixXd& jb, const MatrixXd& ja,
                  TorqueState& out, double& slack_squares) {
+    Scope scope(timers_, WRENCH_QP);
     const Index n = ja.rows();
     MatrixXd hessian = 2.0 * ja * ja.transpose();
     hessian.diagonal().array() += REGULARIZATION * std::max(1.0, hessian.trace() / n);
@@ -358,7 +392,8 @@ class PostureKernel {
   }
 
   // Each piece's row margin − φ and its gradient (collisions.Collisions.rows), with data_ at q.
-  void piece_rows(const Pieces& pieces, VectorXd& values, MatrixXd& jacobian) const {
+  void piece_rows(const Pieces& pieces, VectorXd& values, MatrixXd& jacobian) {
+    Scope scope(timers_, ROWS);
     const Index n = pieces.size();
     values.resize(n);
     jacobian.resize(n, model_.nv);
@@ -385,6 +420,7 @@ class PostureKernel {
 
   // The probed pieces of the pairs within the probe band (collisions.Collisions.probe).
   Pieces probe(const VectorXi& pairs, const VectorXd& distances, const Pieces& witnesses) {
+    Scope scope(timers_, PROBES);
     std::vector<int> found_pair, found_slot;
     std::vector<Vector3d> found_a, found_b, found_n;
     for (Index i = 0; i < pairs.size(); ++i) {
@@ -554,6 +590,7 @@ class PostureKernel {
 
   // x moved onto both feet's targets, or None (FeetProjection.project).
   bp::object project(const VectorXd& x, const bp::object& near) {
+    Scope scope(timers_, PROJECTION);
     VectorXd q = x;
     VectorXd error = feet_error(q);
     double worst = error.cwiseAbs().maxCoeff();
@@ -622,23 +659,29 @@ class PostureKernel {
     const double reach = margin_ + activation_distance_;
     std::vector<int> near;
     std::vector<double> near_distances;
-    for (int k : candidates(reach)) {
-      const double d = distance(k);
-      if (d < reach) {
-        near.push_back(k);
-        near_distances.push_back(d);
+    Pieces witnesses;
+    VectorXi pairs;
+    VectorXd distances;
+    {
+      Scope scope(timers_, DISTANCES);
+      for (int k : candidates(reach)) {
+        const double d = distance(k);
+        if (d < reach) {
+          near.push_back(k);
+          near_distances.push_back(d);
+        }
+      }
+      const Index n_near = static_cast<Index>(near.size());
+      witnesses.resize(n_near);
+      pairs.resize(n_near);
+      distances.resize(n_near);
+      for (Index i = 0; i < n_near; ++i) {
+        pairs(i) = near[i];
+        distances(i) = near_distances[i];
+        witness(near[i], witnesses, i);
       }
     }
-    const Index n_near = static_cast<Index>(near.size());
-    Pieces witnesses;
-    witnesses.resize(n_near);
-    VectorXi pairs(n_near);
-    VectorXd distances(n_near);
-    for (Index i = 0; i < n_near; ++i) {
-      pairs(i) = near[i];
-      distances(i) = near_distances[i];
-      witness(near[i], witnesses, i);
-    }
+    const Index n_near = pairs.size();
     const Index n_com = com_offsets_.size();
     VectorXd groups(n_com + n_near);
     groups.head(n_com) = com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
@@ -655,6 +698,7 @@ class PostureKernel {
   void torque_derivatives(const VectorXd& q, const MatrixXd& jc, const VectorXd& torques,
                           const VectorXd& wrenches, const VectorXd& nu, const VectorXi& active,
                           bool curvature, VectorXd& gradient, MatrixXd& residual) {
+    Scope scope(timers_, TORQUE_DERIVATIVES);
     const Index nv = model_.nv;
     if (mode_ == GRAVITY) {
       MatrixXd dg = MatrixXd::Zero(nv, nv);
@@ -718,12 +762,14 @@ class PostureKernel {
         gauss_newton.bottomRightCorner(nj, nj).diagonal().array() += 2.0 * nominal_weight_;
       model = bp::object(MatrixXd(gauss_newton / cost_scale_));
     }
-    const MatrixXd eq_jacobian = feet_jacobian(data_, &jc);
-    const Index n_com = com_offsets_.size();
-    const VectorXd com_values =
-        com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
-    const MatrixXd com_jacobian = com_normals_ * com_jacobian_.topRows<2>();
-    (void)n_com;
+    MatrixXd eq_jacobian, com_jacobian;
+    VectorXd com_values;
+    {
+      Scope scope(timers_, FEET_COM);
+      eq_jacobian = feet_jacobian(data_, &jc);
+      com_values = com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
+      com_jacobian = com_normals_ * com_jacobian_.topRows<2>();
+    }
     Pieces pieces;
     pieces.pairs = piece_pairs;
     pieces.slots = VectorXi::Zero(piece_pairs.size());
@@ -779,6 +825,16 @@ class PostureKernel {
 
   VectorXd integrate_py(const VectorXd& q, const VectorXd& dq) const { return integrate(q, dq); }
 
+  // {part: (seconds, calls)} since the last reset.
+  bp::dict timings() const {
+    bp::dict out;
+    for (int k = 0; k < PART_COUNT; ++k)
+      out[PART_NAMES[k]] = bp::make_tuple(timers_.seconds[k], timers_.calls[k]);
+    return out;
+  }
+
+  void reset_timings() { timers_ = Timers(); }
+
  private:
   Model model_;
   GeometryModel geom_model_;
@@ -813,6 +869,7 @@ class PostureKernel {
   MatrixXd com_jacobian_;
   MatrixXd chord_jacobian_;
   std::map<std::vector<bool>, std::pair<bool, MatrixXd>> chord_inverses_;
+  Timers timers_;
 };
 
 // The dual QP on its own, for the tests against DAQP: (solved, x, ν, μ, iterations).
@@ -840,6 +897,8 @@ BOOST_PYTHON_MODULE(_native) {
       .def("probe", &PostureKernel::probe_pieces)
       .def("pair_distances", &PostureKernel::pair_distances)
       .def("project", &PostureKernel::project)
-      .def("integrate", &PostureKernel::integrate_py);
+      .def("integrate", &PostureKernel::integrate_py)
+      .def("timings", &PostureKernel::timings)
+      .def("reset_timings", &PostureKernel::reset_timings);
   bp::def("dual_qp", &mpm_native::dual_qp);
 }
