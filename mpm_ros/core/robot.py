@@ -94,11 +94,18 @@ class RobotConfig:
 
 
 def urdf_dir() -> Path:
-    """Directory holding the shipped robot models (source tree or installed share)."""
-    source = Path(__file__).resolve().parents[2] / 'urdf'
-    if (source / DEFAULT_CONFIG_NAME).is_file():
-        return source
-    return Path(sys.prefix) / 'share' / 'mpm_ros' / 'urdf'
+    """Directory holding the shipped robot models.
+
+    The source tree's ``urdf/``; installed, ``share/mpm_ros/urdf`` of the prefix the package is
+    installed in (a colcon install space, ``install/mpm_ros``, or a virtual environment), then
+    of ``sys.prefix``.
+    """
+    packages = Path(__file__).resolve().parents[2]  # the source tree, or site-packages
+    candidates = [packages / 'urdf']
+    if packages.name in ('site-packages', 'dist-packages'):  # <prefix>/lib/pythonX.Y/...
+        candidates.append(packages.parents[2] / 'share' / 'mpm_ros' / 'urdf')
+    candidates.append(Path(sys.prefix) / 'share' / 'mpm_ros' / 'urdf')
+    return next((c for c in candidates if (c / DEFAULT_CONFIG_NAME).is_file()), candidates[-1])
 
 
 def default_config_path() -> Path:
