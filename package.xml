@@ -11,21 +11,38 @@
   <maintainer email="mpm_ros@example.com">mpm_ros developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>trajectory_msgs</exec_depend>
-  <exec_depend>visualization_msgs</exec_depend>
+  <!-- Every key below resolves with rosdep on Jazzy. What has no key comes from pip:
+       threadpoolctl, osqp, daqp and viser (README, "In a ROS 2 workspace");
+       test/test_workspace.py checks that every module the package imports is named here or
+       there. -->
+
+  <!-- The client library and the interfaces whose messages the nodes use. -->
+  <depend>rclpy</depend>
+  <depend>rcl_interfaces</depend>
+  <depend>builtin_interfaces</depend>
+  <depend>geometry_msgs</depend>
+  <depend>sensor_msgs</depend>
+  <depend>std_msgs</depend>
+  <depend>std_srvs</depend>
+  <depend>trajectory_msgs</depend>
+  <depend>visualization_msgs</depend>
+
+  <!-- Python libraries, needed at run time only. -->
   <exec_depend>pinocchio</exec_depend>
+  <exec_depend>coal</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
+  <!-- The pictures (mpm-suggest/mpm-demo png output) and the operator page's URDF. -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yourdfpy-pip</exec_depend>
+  <!-- mpm-demo and mpm-soak run their node on a private ROS domain. -->
+  <exec_depend>domain_coordinator</exec_depend>
 
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-mypy</test_depend>
+  <test_depend>python3-ruff-pip</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
