@@ -34,6 +34,9 @@ extras_require = {
         'mypy==2.4.1',
         'ros-jazzy-domain-coordinator==0.12.0',
         'playwright==1.65.2',
+        # test/test_workspace.py builds the package as a ROS 2 user does (colcon has no ROS
+        # dependency: its ament_python support is colcon-ros, one of these extensions).
+        'colcon-common-extensions==0.3.0',
     ],
 }
 
@@ -45,6 +48,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/urdf', glob('urdf/*.urdf') + glob('urdf/*.toml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     python_requires='>=3.11',
     install_requires=install_requires,

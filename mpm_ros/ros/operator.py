@@ -69,6 +69,32 @@ KEPT_MESSAGES = 8
 # most 600 s).
 ANSWER_TIMEOUT_S = 660.0
 
+
+def declared_parameters() -> list[tuple[str, Any, ParameterDescriptor]]:
+    """The node's parameters (name, default, descriptor), all read at start-up.
+
+    New descriptors on every call: rclpy fills in their name and type when declaring.
+    """
+    return [
+        ('suggester', SUGGESTER, ParameterDescriptor(
+            description='Full name of the posture_suggester node whose outputs are shown.',
+            read_only=True)),
+        ('host', '127.0.0.1', ParameterDescriptor(
+            description='Address the web page listens on (127.0.0.1: this machine only; '
+            '0.0.0.0: every interface).', read_only=True)),
+        ('port', DEFAULT_PORT, ParameterDescriptor(
+            description='Port of the web page; the next free one when taken; 0: any free '
+            'port.', integer_range=[IntegerRange(from_value=0, to_value=65535, step=1)],
+            read_only=True)),
+        ('robot_config', str(default_config_path()), ParameterDescriptor(
+            description="Robot config (TOML) whose URDF is drawn: the suggester's "
+            'robot_config; default: the shipped WAREC-1.', read_only=True)),
+        ('urdf_path', '', ParameterDescriptor(
+            description="URDF overriding the config's (the suggester's urdf_path); empty: the "
+            "config's.", read_only=True)),
+    ]
+
+
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -132,22 +158,8 @@ class PostureOperator(Node):
 
         """
         super().__init__(NODE_NAME, **kwargs)
-        read_only = dict(read_only=True)
-        self.declare_parameter('suggester', SUGGESTER, ParameterDescriptor(
-            description='Full name of the posture_suggester node whose outputs are shown.',
-            **read_only))
-        self.declare_parameter('host', '127.0.0.1', ParameterDescriptor(
-            description='Address the web page listens on (127.0.0.1: this machine only; '
-            '0.0.0.0: every interface).', **read_only))
-        self.declare_parameter('port', DEFAULT_PORT, ParameterDescriptor(
-            description='Port of the web page; the next free one when taken; 0: any free port.',
-            integer_range=[IntegerRange(from_value=0, to_value=65535, step=1)], **read_only))
-        self.declare_parameter('robot_config', str(default_config_path()), ParameterDescriptor(
-            description="Robot config (TOML) whose URDF is drawn: the suggester's "
-            'robot_config; default: the shipped WAREC-1.', **read_only))
-        self.declare_parameter('urdf_path', '', ParameterDescriptor(
-            description="URDF overriding the config's (the suggester's urdf_path); empty: the "
-            "config's.", **read_only))
+        # A list display: rclpy types the argument as a list of a union (lists are invariant).
+        self.declare_parameters('', [*declared_parameters()])
         suggester = str(self.get_parameter('suggester').value).rstrip('/')
         self.suggester = suggester if suggester.startswith('/') else '/' + suggester
         urdf_override = str(self.get_parameter('urdf_path').value) or None
@@ -428,7 +440,8 @@ def main(args: list[str] | None = None) -> int:
     return status
 
 
-__all__ = ['PostureOperator', 'answer_text', 'main', 'progress_text', 'same_centre']
+__all__ = ['PostureOperator', 'answer_text', 'declared_parameters', 'main', 'progress_text',
+           'same_centre']
 
 if __name__ == '__main__':
     sys.exit(main())

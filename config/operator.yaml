@@ -1,0 +1,19 @@
+# Parameters of the posture_operator node (mpm-operator, the operator's web page), every one at
+# its default; all are read at start-up.
+#   ros2 run mpm_ros mpm-operator --ros-args --params-file config/operator.yaml
+# Installed to share/mpm_ros/config/. test/test_workspace.py checks that every declared parameter
+# is here with its default. The key matches the node in any namespace.
+/**/posture_operator:
+  ros__parameters:
+    # Full name of the posture_suggester node whose outputs are shown.
+    suggester: /posture_suggester
+    # Address the page listens on: 127.0.0.1 this machine only, 0.0.0.0 every interface
+    # (no authentication: only on a trusted network).
+    host: 127.0.0.1
+    # Port of the page; taken: the next free one; 0: any free port (see ~/url).
+    port: 8080
+    # The suggester's robot_config (the URDF drawn); default: the shipped WAREC-1, an absolute
+    # path that depends on where the package is installed, so it is left unset here:
+    # robot_config: <prefix>/share/mpm_ros/urdf/warec1.toml
+    # URDF overriding the config's (the suggester's urdf_path); empty: the config's.
+    urdf_path: ''
