@@ -6,9 +6,10 @@ helper here blocks by polling, with timeouts of at least 5 s where discovery is 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 import json
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
@@ -34,8 +35,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.robot import default_config_path, load_robot_config
 from mpm_ros.ros import clients
+from mpm_ros.tools.soak import children_of
 
 DISCOVERY_TIMEOUT_S = 15.0
+# A node process started on a loaded 2-core machine: interpreter, robot model, discovery.
+STARTUP_TIMEOUT_S = 30.0
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -228,15 +232,26 @@ class Spinning:
 
 
 class RosProcess:
-    """``python -m <module> --ros-args ...`` in its own process, its output kept."""
+    """A ROS program in its own process with ``--ros-args ...``, its output kept."""
 
-    def __init__(self, module: str, namespace: str = '', **parameters: object) -> None:
-        args = [sys.executable, '-m', module, '--ros-args']
+    def __init__(self, program: str | Sequence[str], namespace: str = '', *,
+                 ros_args: Sequence[str] = (), env: Mapping[str, str] | None = None,
+                 cwd: Path | None = None, **parameters: object) -> None:
+        """Start ``program``: a module (run as ``python -m program``) or a command line.
+
+        ``ros_args`` (e.g. ``--params-file F``) come before the ``-p`` of ``parameters``, which
+        therefore win; ``env`` replaces this process's environment; ``cwd``: its directory
+        (Python puts it first on the module path).
+        """
+        args = [sys.executable, '-m', program] if isinstance(program, str) else list(program)
+        args.append('--ros-args')
         if namespace:
             args += ['-r', f'__ns:=/{namespace}']
+        args += list(ros_args)
         for name, value in parameters.items():
             args += ['-p', f'{name}:={value}']
-        self.process = subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
+        self.process = subprocess.Popen(args, env=dict(os.environ if env is None else env),
+                                        cwd=cwd, stdout=subprocess.PIPE,
                                         stderr=subprocess.STDOUT, text=True)
         self.output: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -261,3 +276,52 @@ class RosProcess:
                 self.process.wait()
         self._reader.join(timeout=5.0)
         return self.process.returncode
+
+
+def alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'
+
+
+class NodeProcess:
+    """The posture_suggester in its own process, and a client of it in this process."""
+
+    def __init__(self, namespace: str = '', program: str | Sequence[str] = 'mpm_ros.ros.node',
+                 *, ros_args: Sequence[str] = (), env: Mapping[str, str] | None = None,
+                 cwd: Path | None = None, **parameters: object) -> None:
+        """Start ``program`` (:class:`RosProcess`) and wait until the client reaches it."""
+        # Nodes of one test session share a domain: a namespace keeps a test's node its own.
+        self.node = RosProcess(program, namespace, ros_args=ros_args, env=env, cwd=cwd,
+                               **parameters)
+        self.process = self.node.process
+        self.output = self.node.output
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        prefix = f'/{namespace}/' if namespace else '/'
+        self.client = Client(self.context, target=f'{prefix}posture_suggester',
+                             topic_prefix=prefix, name=f'process_client_{namespace}')
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
+        self.executor.add_node(self.client.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        try:
+            self.client.wait_ready(timeout=STARTUP_TIMEOUT_S)
+        except AssertionError as exc:
+            self.close()
+            raise AssertionError('node did not start:\n' + self.node.log()) from exc
+
+    def close(self) -> None:
+        spawned = children_of(self.process.pid) if self.process.poll() is None else []
+        self.node.stop()
+        # Only after a failure can these outlive the node; never leave them running.
+        for pid in spawned:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        self.executor.shutdown(timeout_sec=5.0)
+        self.client.destroy()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)

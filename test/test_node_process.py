@@ -12,16 +12,15 @@ import time
 
 from node_harness import (
     LONG_BUDGET_S,
-    Client,
     Collector,
-    RosProcess,
+    NodeProcess,
+    alive,
     marker,
     served,
     wait_until,
 )
 import pytest
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -30,52 +29,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from mpm_ros.core.search import GRACE_S
 from mpm_ros.tools.soak import children_of
 
-STARTUP_TIMEOUT_S = 30.0
 BUDGET_S = 1.5  # the module node's
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != 'Z'
-
-
-class NodeProcess:
-    """``python -m mpm_ros.ros.node`` with parameters, and a client in this process."""
-
-    def __init__(self, namespace: str = '', **parameters: object) -> None:
-        # Nodes of one test session share a domain: a namespace keeps a test's node its own.
-        self.node = RosProcess('mpm_ros.ros.node', namespace, **parameters)
-        self.process = self.node.process
-        self.output = self.node.output
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        prefix = f'/{namespace}/' if namespace else '/'
-        self.client = Client(self.context, target=f'{prefix}posture_suggester',
-                             topic_prefix=prefix, name=f'process_client_{namespace}')
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
-        self.executor.add_node(self.client.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-        try:
-            self.client.wait_ready(timeout=STARTUP_TIMEOUT_S)
-        except AssertionError as exc:
-            self.close()
-            raise AssertionError('node did not start:\n' + self.node.log()) from exc
-
-    def close(self) -> None:
-        spawned = children_of(self.process.pid) if self.process.poll() is None else []
-        self.node.stop()
-        # Only after a failure can these outlive the node; never leave them running.
-        for pid in spawned:
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
-        self.executor.shutdown(timeout_sec=5.0)
-        self.client.destroy()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=5.0)
 
 
 @pytest.fixture(scope='module')
