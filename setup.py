@@ -2,10 +2,12 @@
 
 from glob import glob
 from pathlib import Path
+import shutil
 import sys
 import sysconfig
 
 from setuptools import Extension, find_packages, setup
+from setuptools.command.build_ext import build_ext
 
 package_name = 'mpm_ros'
 
@@ -101,6 +103,28 @@ def native_extensions() -> list[Extension]:
     )]
 
 
+class BuildOnce(build_ext):
+    """build_ext that reuses the kernel an editable install already built in the source tree.
+
+    A colcon build of a tree whose venv built the kernel (or any second build from one tree)
+    copies that library instead of compiling again (about 1.5 min of CPU), when it is newer
+    than every source it was built from and than the files that pin its libraries.
+    """
+
+    def build_extension(self, ext: Extension) -> None:
+        target = Path(self.get_ext_fullpath(ext.name))
+        in_tree = Path(*ext.name.split('.')).with_name(target.name)
+        # The pins of the libraries it links against are in these two files.
+        sources = [Path(f) for f in [*ext.sources, *ext.depends, 'setup.py', 'pyproject.toml']]
+        if in_tree.is_file() and all(in_tree.stat().st_mtime >= f.stat().st_mtime
+                                     for f in sources if f.is_file()):
+            if in_tree.resolve() != target.resolve():
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(in_tree, target)
+            return
+        super().build_extension(ext)
+
+
 setup(
     name=package_name,
     version='0.1.0',
@@ -112,6 +136,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     ext_modules=native_extensions(),
+    cmdclass={'build_ext': BuildOnce},
     python_requires='>=3.11',
     install_requires=install_requires,
     extras_require=extras_require,
