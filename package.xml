@@ -27,12 +27,13 @@
   <depend>trajectory_msgs</depend>
   <depend>visualization_msgs</depend>
 
-  <!-- Python libraries, needed at run time only. -->
   <!-- The compiled kernel (mpm_ros/core/native) builds against pinocchio's, coal's and
        Eigen's headers and links against their libraries. -->
   <depend>pinocchio</depend>
   <depend>coal</depend>
   <build_depend>eigen</build_depend>
+
+  <!-- Python libraries, needed at run time only. -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- The pictures (mpm-suggest/mpm-demo png output) and the operator page's URDF. -->
