@@ -34,6 +34,10 @@ OBSTACLES = (Obstacle('bar', 'box', (0.1, 1.0, 0.1), position=(0.45, 0.0, 1.1)),
              Obstacle('ball', 'sphere', (0.15,), position=(0.3, 0.35, 0.6)),
              Obstacle('post', 'cylinder', (0.08, 1.2), position=(-0.35, -0.3, 0.6)))
 RELATIVE = 1e-9  # relative to each quantity's own scale
+# Unholdable postures: the elastic wrench QP prices its slacks at ~1e5 (N·m)²/N² against a
+# Hessian of ~1e2 (the equilibrium multipliers reach 1e5): two exact solvers agree to ~1e-9
+# of that, and derivatives built on those multipliers to ~1e-8.
+ELASTIC_RELATIVE = 1e-7
 POSTURES = 40
 
 
@@ -68,14 +72,15 @@ def postures(problem, rng, count=POSTURES):
 def compare(compiled, reference, x):
     """Every value and derivative at x, both engines."""
     ours, theirs = compiled.evaluate(x), reference.evaluate(x)
-    close(ours.cost, theirs.cost, 'cost')
+    tol = RELATIVE if theirs.state.torque.holdable else ELASTIC_RELATIVE
+    close(ours.cost, theirs.cost, 'cost', tol)
     close(ours.eq, theirs.eq, 'feet errors')
     assert np.array_equal(ours.group_keys, theirs.group_keys), 'group keys'
     close(ours.group_values, theirs.group_values, 'group values')
     torque, expected = ours.state.torque, theirs.state.torque
-    close(torque.torques, expected.torques, 'torques')
-    close(torque.wrenches, expected.wrenches, 'wrenches')
-    close(torque.equilibrium_multipliers, expected.equilibrium_multipliers, 'multipliers ν')
+    close(torque.torques, expected.torques, 'torques', tol)
+    close(torque.wrenches, expected.wrenches, 'wrenches', tol)
+    close(torque.equilibrium_multipliers, expected.equilibrium_multipliers, 'multipliers ν', tol)
     same_rows = np.array_equal(torque.active_rows, expected.active_rows)
     if not same_rows:
         # A degenerate vertex: rows tight at the (same) solution may share its multipliers
@@ -86,11 +91,11 @@ def compare(compiled, reference, x):
         slack = np.abs(rows[differing] @ expected.wrenches - offsets[differing])
         assert slack.max() <= 1e-7 * max(1.0, float(np.abs(expected.wrenches).max())), \
             f'active wrench rows {torque.active_rows} and {expected.active_rows}'
-    close(torque.slack, expected.slack, 'wrench slack')
+    close(torque.slack, expected.slack, 'wrench slack', tol)
     for refine in (False, True):
         mine = compiled.linearize(ours, refine, curvature=True)
         truth = reference.linearize(theirs, refine, curvature=True)
-        close(mine.gradient, truth.gradient, 'gradient')
+        close(mine.gradient, truth.gradient, 'gradient', tol)
         if expected.holdable and same_rows:  # unholdable: the reference's is singular too
             close(mine.curvature, truth.curvature, 'Gauss–Newton model')
         close(mine.eq_jacobian, truth.eq_jacobian, 'feet Jacobian')
@@ -125,7 +130,8 @@ def test_kernel_matches_the_reference(name):
         nu = rng.normal(size=truth.eq_jacobian.shape[0])
         mu = rng.uniform(size=truth.ineq.size)
         close(compiled.lagrangian_gradient(near, truth, 1.0, nu, mu),
-              reference.lagrangian_gradient(near, truth, 1.0, nu, mu), 'Lagrangian gradient')
+              reference.lagrangian_gradient(near, truth, 1.0, nu, mu), 'Lagrangian gradient',
+              RELATIVE if theirs.state.torque.holdable else ELASTIC_RELATIVE)
     if compiled.static_torque.mode == 'contact':  # both branches of the wrench QP compared
         assert held and unheld
 

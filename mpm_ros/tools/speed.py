@@ -37,7 +37,7 @@ from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import Search
 from mpm_ros.core.sqp import SqpSettings
 from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
-from mpm_ros.tools import speed_child
+from mpm_ros.tools import iteration_costs, speed_child
 
 # S2 (paper section IV): a bar in front of the robot at chest height.
 BAR = Obstacle('bar', 'box', (0.1, 1.0, 0.1), position=(0.45, 0.0, 1.1))
@@ -161,8 +161,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument('--baseline', type=Path, metavar='DIR',
                         help='also run each case on the engine in DIR (a source tree of this '
                         'project, e.g. from git archive), alternating with this checkout')
+    parser.add_argument('--parts', type=int, metavar='N',
+                        help="instead: where one iteration's time goes, on N starts of each "
+                        'strategy, compiled kernel against the Python reference')
     parser.add_argument('--json', type=Path, help='write every run here')
     args = parser.parse_args(argv)
+    if args.parts is not None:
+        probe = speed_child.machine_probe()
+        print(f'{args.scenario}, {args.parts} starts per strategy; machine probe (3-million-'
+              f'step Python loop) {probe:.2f} s\n')
+        print(iteration_costs.table(iteration_costs.run(scenario_spec(args.scenario),
+                                                        args.parts)))
+        return
     strategies = [s for s in args.strategies.split(',') if s]
     solvers = [s for s in args.solvers.split(',') if s]
     for name, chosen, valid in (('strategy', strategies, STRATEGIES),
