@@ -12,9 +12,9 @@ in Python; and per solve the iterations, evaluations and linearizations.
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 import statistics
 import time
 from typing import Any
@@ -33,8 +33,8 @@ KERNEL_PARTS = ('kinematics', 'torques', 'wrench_qp', 'distances', 'probes',
 class PartTimes:
     """Accumulated wall time (s) and calls of each measured part, over some solves."""
 
-    seconds: Counter[str]
-    calls: Counter[str]
+    seconds: defaultdict[str, float] = field(default_factory=lambda: defaultdict(float))
+    calls: Counter[str] = field(default_factory=Counter)
     iterations: int = 0
     solves: int = 0
     total_s: float = 0.0
@@ -159,8 +159,7 @@ def run(spec: PostureSpec, count: int, engines: Sequence[Engine] = ('native', 'p
         for strategy, xs in points.items():
             for x in xs:
                 for engine in engines:
-                    times = results.setdefault((engine, strategy), PartTimes(Counter(),
-                                                                             Counter()))
+                    times = results.setdefault((engine, strategy), PartTimes())
                     measure(problems[engine], [x], times)
     return results
 
