@@ -63,6 +63,7 @@ setup(
             'mpm-operator = mpm_ros.ros.operator:main',
             'mpm-bench = mpm_ros.tools.bench:main',
             'mpm-soak = mpm_ros.tools.soak:main',
+            'mpm-config = mpm_ros.tools.config_tool:main',
         ],
     },
 )

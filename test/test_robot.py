@@ -132,11 +132,13 @@ def test_default_robot_matches_the_published_figures():
         assert abs(data.oMf[robot.model.getFrameId(foot)].translation[2]) < 1e-6
 
 
-def test_continuous_joints_are_refused_by_name(mesh_robot):
+def test_continuous_joints_become_one_bounded_coordinate(mesh_robot):
     urdf = (mesh_robot / 'robot.urdf').read_text().replace(
         'name="left_hip" type="revolute"', 'name="left_hip" type="continuous"')
-    with pytest.raises(RobotModelError, match='left_hip'):
-        RobotModel(load_robot_config(mesh_robot / 'robot.toml'), urdf_xml=urdf)
+    robot = RobotModel(load_robot_config(mesh_robot / 'robot.toml'), urdf_xml=urdf)
+    assert robot.model.nq - 7 == robot.model.nv - 6 == 2
+    assert robot.lower[0] == pytest.approx(-np.pi) and robot.upper[0] == pytest.approx(np.pi)
+    assert robot.continuous_defaulted == ('left_hip',)
 
 
 def test_unknown_skip_pair_link_lists_valid_links(mesh_robot):

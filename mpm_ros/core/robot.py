@@ -13,23 +13,42 @@ A new robot needs a URDF and a TOML config beside it, no code. The config schema
     frame = 'rl_sole'                    # a frame of the URDF, z up when flat, origin on the sole
     sole_x = [-0.11, 0.11]               # sole rectangle in that frame, metres
     sole_y = [-0.05, 0.05]
+    # or, without a sole frame in the URDF: a link and the sole frame's pose in it (metres,
+    # radians, roll-pitch-yaw); the frame is added to the model as '<link>_sole' (or `frame`)
+    # link = 'l_ankle_roll_link'
+    # offset = { xyz = [0.03, 0.0, -0.035], rpy = [0.0, 0.0, 0.0] }
 
     [nominal]
     base_position = [0.0, 0.0, 1.0]      # floating base in the world, metres
     base_orientation_xyzw = [0.0, 0.0, 0.0, 1.0]
+    # srdf_state = 'half_sitting'        # joints from this group_state of [collision] srdf;
+                                         # without a base pose the base is then placed so the
+                                         # soles lie flat on z = 0
     [nominal.joints]                     # radians; joints not listed default to 0 (clamped)
     rl_knee_pitch = 0.3
 
+    [limits]                             # optional: [lower, upper] per joint (rad, or m for a
+    neck_yaw = [-1.0, 1.0]               # prismatic joint), over the URDF's; required for a
+                                         # joint whose URDF gives no limits; a continuous joint
+                                         # not listed is bounded to [-pi, pi]
+
     [collision]
     skip_pairs = [['torso', 'fl_hip_roll_link']]   # link-name pairs never checked
+    # srdf = 'robot.srdf'                # also skip its <disable_collisions> pairs
 
     [contact]                            # optional; these are the defaults
     friction = 0.5                       # Coulomb coefficient of the soles
     min_normal_force = 0.02              # each foot pushes with >= this share of the weight
+
+Continuous joints are built as revolute joints bounded to ``[limits]`` (default
+[-pi, pi], :data:`CONTINUOUS_RANGE`): the engine gives every joint one bounded coordinate
+(sampling, perturbations and distances between postures are in radians within the bounds), and
+one turn reaches every angle; only the seam at +-pi cannot be crossed by a local solve.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 import math
 from pathlib import Path
@@ -47,15 +66,31 @@ from mpm_ros.core.types import BASE_NQ, BASE_NV, BASE_ORIENTATION, BASE_POSITION
 
 DEFAULT_CONFIG_NAME = 'warec1.toml'
 MAX_URDF_BYTES = 10 * 1024 * 1024
+MAX_SRDF_BYTES = 10 * 1024 * 1024
+CONTINUOUS_RANGE = (-math.pi, math.pi)  # rad: a continuous joint's bounds unless [limits] says
+SOLE_SUFFIX = '_sole'  # the sole frame added on a foot link: '<link>_sole' unless named
+PACKAGE_DIR_LEVELS = 4  # package:// URIs resolve in the URDF's folder and this many above it
+MOVABLE_JOINT_TYPES = ('revolute', 'continuous', 'prismatic')
 
 
 @dataclass(frozen=True)
 class FootSpec:
-    """A foot: its frame and the sole rectangle [x0, x1] × [y0, y1] in that frame (metres)."""
+    """A foot: its frame and the sole rectangle [x0, x1] × [y0, y1] in that frame (metres).
+
+    With ``link``, the frame is not the URDF's: it is added to the model on that link, at
+    ``offset_xyz`` (metres) and ``offset_rpy`` (radians, roll-pitch-yaw) in the link's frame.
+    """
 
     frame: str
     sole_x: tuple[float, float]
     sole_y: tuple[float, float]
+    link: str | None = None
+    offset_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def offset(self) -> pin.SE3:
+        """The sole frame in the link's frame (identity for a URDF frame)."""
+        return pin.SE3(pin.rpy.rpyToMatrix(*self.offset_rpy), np.array(self.offset_xyz))
 
     def corners(self) -> FloatArray:
         """Sole corners in the foot frame, 4 × 3, counter-clockwise."""
@@ -80,7 +115,14 @@ class ContactSpec:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """What is specific to one robot besides its URDF."""
+    """What is specific to one robot besides its URDF.
+
+    ``joint_limits`` are the ``[limits]`` overrides (name, lower, upper); ``srdf_path`` and
+    ``srdf_state`` the SRDF whose disabled pairs are skipped and the group state that gives the
+    nominal joints; ``level_base``: the base is placed so the soles lie flat on z = 0 (an SRDF
+    state without a base pose); ``package_dirs``: where ``package://`` URIs are looked up
+    besides the URDF's folder and its parents.
+    """
 
     name: str
     urdf_path: Path
@@ -91,6 +133,11 @@ class RobotConfig:
     skip_pairs: tuple[tuple[str, str], ...]
     config_path: Path | None = None
     contact: ContactSpec = ContactSpec()
+    joint_limits: tuple[tuple[str, float, float], ...] = ()
+    srdf_path: Path | None = None
+    srdf_state: str | None = None
+    level_base: bool = False
+    package_dirs: tuple[Path, ...] = ()
 
 
 def urdf_dir() -> Path:
@@ -142,15 +189,9 @@ def load_robot_config(path: str | Path, urdf_override: str | Path | None = None)
         raise RobotModelError(f'robot config {path} misses the [{exc.args[0]}] section') from exc
     if not isinstance(feet_data, list) or len(feet_data) != 2:
         raise RobotModelError(f'robot config {path} must list exactly two [[feet]]')
-    feet = []
-    for i, foot in enumerate(feet_data):
-        if not isinstance(foot, dict) or not isinstance(foot.get('frame'), str):
-            raise RobotModelError(f'robot config {path}: feet[{i}] needs a frame name')
-        sole_x = _float_tuple(foot.get('sole_x'), 2, f'feet[{i}].sole_x')
-        sole_y = _float_tuple(foot.get('sole_y'), 2, f'feet[{i}].sole_y')
-        if sole_x[0] >= sole_x[1] or sole_y[0] >= sole_y[1]:
-            raise RobotModelError(f'feet[{i}]: the sole rectangle must have min < max')
-        feet.append(FootSpec(foot['frame'], (sole_x[0], sole_x[1]), (sole_y[0], sole_y[1])))
+    feet = [_foot(foot, i, path) for i, foot in enumerate(feet_data)]
+    if feet[0].frame == feet[1].frame:
+        raise RobotModelError(f'robot config {path}: both feet use the frame {feet[0].frame!r}')
     if urdf_override is not None:
         urdf_path = Path(urdf_override)
     else:
@@ -168,6 +209,7 @@ def load_robot_config(path: str | Path, urdf_override: str | Path | None = None)
     if not all(isinstance(p, list) and len(p) == 2 and all(isinstance(n, str) for n in p)
                for p in skip):
         raise RobotModelError(f'robot config {path}: skip_pairs must be [[link, link], ...]')
+    srdf_path, srdf_state = _srdf_settings(data, nominal, path)
     position = _float_tuple(nominal.get('base_position', [0.0, 0.0, 0.0]), 3,
                             'nominal.base_position')
     orientation = _float_tuple(nominal.get('base_orientation_xyzw', [0.0, 0.0, 0.0, 1.0]), 4,
@@ -181,7 +223,83 @@ def load_robot_config(path: str | Path, urdf_override: str | Path | None = None)
         base_position=(position[0], position[1], position[2]),
         base_orientation_xyzw=(orientation[0], orientation[1], orientation[2], orientation[3]),
         nominal_joints=tuple(nominal_joints),
-        skip_pairs=tuple((p[0], p[1]) for p in skip), config_path=path.resolve())
+        skip_pairs=tuple((p[0], p[1]) for p in skip), config_path=path.resolve(),
+        joint_limits=_joint_limits(data.get('limits', {}), path),
+        srdf_path=srdf_path, srdf_state=srdf_state,
+        level_base=srdf_state is not None and 'base_position' not in nominal
+        and 'base_orientation_xyzw' not in nominal,
+        package_dirs=_package_dirs(robot.get('package_dirs', []), path))
+
+
+def _foot(foot: Any, i: int, path: Path) -> FootSpec:
+    """One [[feet]] entry: a URDF frame, or a link and the sole frame's offset in it."""
+    if not isinstance(foot, dict):
+        raise RobotModelError(f'robot config {path}: feet[{i}] must be a table')
+    unknown = sorted(set(foot) - {'frame', 'link', 'offset', 'sole_x', 'sole_y'})
+    if unknown:
+        raise RobotModelError(choices_message(f'key in feet[{i}]', unknown[0],
+                                              ('frame', 'link', 'offset', 'sole_x', 'sole_y')))
+    link = foot.get('link')
+    if link is not None and not isinstance(link, str):
+        raise RobotModelError(f'robot config {path}: feet[{i}].link must be a link name')
+    frame = foot.get('frame', None if link is None else link + SOLE_SUFFIX)
+    if not isinstance(frame, str):
+        raise RobotModelError(f"robot config {path}: feet[{i}] needs a frame = '<URDF frame>' "
+                              "or a link = '<URDF link>' (with an offset)")
+    offset = foot.get('offset', {})
+    if link is None and 'offset' in foot:
+        raise RobotModelError(f'robot config {path}: feet[{i}].offset needs a link (the '
+                              'offset places the sole frame in that link)')
+    if not isinstance(offset, dict) or set(offset) - {'xyz', 'rpy'}:
+        raise RobotModelError(f'robot config {path}: feet[{i}].offset must be '
+                              '{ xyz = [x, y, z], rpy = [roll, pitch, yaw] }')
+    xyz = _float_tuple(offset.get('xyz', [0.0, 0.0, 0.0]), 3, f'feet[{i}].offset.xyz')
+    rpy = _float_tuple(offset.get('rpy', [0.0, 0.0, 0.0]), 3, f'feet[{i}].offset.rpy')
+    sole_x = _float_tuple(foot.get('sole_x'), 2, f'feet[{i}].sole_x')
+    sole_y = _float_tuple(foot.get('sole_y'), 2, f'feet[{i}].sole_y')
+    if sole_x[0] >= sole_x[1] or sole_y[0] >= sole_y[1]:
+        raise RobotModelError(f'feet[{i}]: the sole rectangle must have min < max')
+    return FootSpec(frame, (sole_x[0], sole_x[1]), (sole_y[0], sole_y[1]), link,
+                    (xyz[0], xyz[1], xyz[2]), (rpy[0], rpy[1], rpy[2]))
+
+
+def _joint_limits(section: Any, path: Path) -> tuple[tuple[str, float, float], ...]:
+    """The [limits] table: joint = [lower, upper] (rad, or m for a prismatic joint)."""
+    if not isinstance(section, dict):
+        raise RobotModelError(f'robot config {path}: [limits] must be a table of '
+                              'joint = [lower, upper]')
+    limits = []
+    for name, value in section.items():
+        lower, upper = _float_tuple(value, 2, f'limits.{name}')
+        if lower >= upper:
+            raise RobotModelError(f'limits.{name} must have lower < upper, got {value!r}')
+        limits.append((str(name), lower, upper))
+    return tuple(limits)
+
+
+def _srdf_settings(data: dict[str, Any], nominal: Any,
+                   path: Path) -> tuple[Path | None, str | None]:
+    """[collision] srdf (relative to the config) and [nominal] srdf_state."""
+    collision = data.get('collision', {})
+    srdf = collision.get('srdf') if isinstance(collision, dict) else None
+    if srdf is not None and not isinstance(srdf, str):
+        raise RobotModelError(f'robot config {path}: [collision] srdf must be a file name')
+    state = nominal.get('srdf_state') if isinstance(nominal, dict) else None
+    if state is not None and not isinstance(state, str):
+        raise RobotModelError(f'robot config {path}: [nominal] srdf_state must be the name of '
+                              'a group_state of the SRDF')
+    if state is not None and srdf is None:
+        raise RobotModelError(f"robot config {path}: [nominal] srdf_state needs [collision] "
+                              "srdf = '<file.srdf>'")
+    return ((path.parent / srdf).resolve() if srdf is not None else None), state
+
+
+def _package_dirs(value: Any, path: Path) -> tuple[Path, ...]:
+    """[robot] package_dirs: folders holding the packages of ``package://`` URIs."""
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise RobotModelError(f'robot config {path}: [robot] package_dirs must be a list of '
+                              'folders')
+    return tuple((path.parent / v).resolve() for v in value)
 
 
 def _contact(section: Any, path: Path) -> ContactSpec:
@@ -217,6 +335,188 @@ def _check_urdf_xml(text: str, where: str) -> None:
         raise RobotModelError(f'URDF {where}: the root element is <{root.tag}>, not <robot>')
     if root.find('link') is None:
         raise RobotModelError(f'URDF {where} has no <link>')
+
+
+def bounded_joints_urdf(text: str, limits: Sequence[tuple[str, float, float]], where: str,
+                        config: Path | None = None) -> tuple[str, tuple[str, ...]]:
+    """The URDF with every continuous joint a bounded revolute one and ``limits`` applied.
+
+    Continuous joints get their ``limits`` entry or :data:`CONTINUOUS_RANGE`; any other joint
+    named in ``limits`` gets those bounds instead of the URDF's. The text is returned unchanged
+    when there is nothing to rewrite. Also returns the continuous joints bounded by default.
+
+    Raises:
+        RobotModelError: a revolute or prismatic joint without position limits (or with an
+            empty range) that ``limits`` does not bound (the message names the config line
+            that fixes it), or a ``limits`` entry naming no movable joint.
+
+    """
+    root = ElementTree.fromstring(text)
+    joints = {j.get('name', ''): j for j in root.iter('joint')
+              if j.get('type') in MOVABLE_JOINT_TYPES}
+    bounds = {name: (lower, upper) for name, lower, upper in limits}
+    for name in bounds:
+        if name not in joints:
+            raise RobotModelError(choices_message('joint in [limits]', name, joints))
+    defaulted = []
+    changed = False
+    for name, joint in joints.items():
+        kind = joint.get('type')
+        limit = joint.find('limit')
+        if name in bounds:
+            lower, upper = bounds[name]
+        elif kind == 'continuous':
+            lower, upper = CONTINUOUS_RANGE
+            defaulted.append(name)
+        else:
+            try:
+                lower = float(limit.get('lower', 'nan')) if limit is not None else math.nan
+                upper = float(limit.get('upper', 'nan')) if limit is not None else math.nan
+            except ValueError:
+                lower = upper = math.nan
+            if lower < upper:
+                continue
+            unit = 'm' if kind == 'prismatic' else 'rad'
+            raise RobotModelError(
+                f'URDF {where}: joint {name!r} ({kind}) has no position limits; bound it with '
+                f'the line  {name} = [lower, upper]  ({unit}) under [limits] in '
+                f'{config if config is not None else "the robot config"}')
+        if limit is None:
+            # No effort or velocity given: 0, which the project reads as "no effort limit".
+            limit = ElementTree.SubElement(joint, 'limit', effort='0', velocity='0')
+        joint.set('type', 'revolute' if kind == 'continuous' else str(kind))
+        limit.set('lower', repr(lower))
+        limit.set('upper', repr(upper))
+        changed = True
+    if not changed:
+        return text, ()
+    return ElementTree.tostring(root, encoding='unicode'), tuple(defaulted)
+
+
+def read_srdf(path: Path) -> str:
+    """The text of an SRDF file (the one place an SRDF is read).
+
+    Raises:
+        RobotModelError: missing, unreadable, not UTF-8 or larger than MAX_SRDF_BYTES.
+
+    """
+    try:
+        if path.stat().st_size > MAX_SRDF_BYTES:
+            raise RobotModelError(f'SRDF {path} is larger than {MAX_SRDF_BYTES // 2**20} MiB')
+        return path.read_text()
+    except FileNotFoundError as exc:
+        raise RobotModelError(f'SRDF not found: {path}') from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RobotModelError(f'cannot read SRDF {path}: {exc}') from exc
+
+
+@dataclass(frozen=True)
+class Srdf:
+    """What the project takes from an SRDF: disabled collision pairs and group states.
+
+    Attributes:
+        disabled_pairs: (link, link) of every ``<disable_collisions>``.
+        states: each ``<group_state>``'s name -> ((joint, value), ...) of its one-value joints
+            (multi-value ones, a floating root, are left out: the base is placed instead).
+
+    """
+
+    disabled_pairs: tuple[tuple[str, str], ...]
+    states: Mapping[str, tuple[tuple[str, float], ...]]
+
+
+def parse_srdf(text: str, where: str) -> Srdf:
+    """Read the disabled pairs and group states of SRDF text.
+
+    Raises:
+        RobotModelError: not well-formed XML, not a <robot>, a malformed entry.
+
+    """
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as exc:
+        raise RobotModelError(f'SRDF {where} is not well-formed XML: {exc}') from exc
+    if root.tag != 'robot':
+        raise RobotModelError(f'SRDF {where}: the root element is <{root.tag}>, not <robot>')
+    pairs = []
+    for entry in root.iter('disable_collisions'):
+        first, second = entry.get('link1'), entry.get('link2')
+        if not first or not second:
+            raise RobotModelError(f'SRDF {where}: a <disable_collisions> lacks link1 or link2')
+        pairs.append((first, second))
+    states: dict[str, tuple[tuple[str, float], ...]] = {}
+    for state in root.iter('group_state'):
+        values = []
+        for joint in state.iter('joint'):
+            numbers = (joint.get('value') or '').split()
+            if len(numbers) != 1:
+                continue
+            try:
+                value = float(numbers[0])
+            except ValueError as exc:
+                raise RobotModelError(f'SRDF {where}: group_state {state.get("name")!r} gives '
+                                      f'joint {joint.get("name")!r} the value '
+                                      f'{numbers[0]!r}') from exc
+            values.append((str(joint.get('name')), value))
+        states[str(state.get('name'))] = tuple(values)
+    return Srdf(tuple(pairs), states)
+
+
+def add_sole_frames(model: pin.Model, feet: Sequence[FootSpec]) -> None:
+    """Add the sole frame of every foot given by a link (and offset) to ``model``.
+
+    Raises:
+        RobotModelError: an unknown link (the message lists them), or a frame of that name
+            already in the model.
+
+    """
+    links = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+    for foot in feet:
+        if foot.link is None:
+            continue
+        if not model.existFrame(foot.link, pin.FrameType.BODY):
+            raise RobotModelError(choices_message('foot link', foot.link, links))
+        if model.existFrame(foot.frame):
+            raise RobotModelError(
+                f'the URDF already has a frame {foot.frame!r}: use it (feet frame = '
+                f"'{foot.frame}', no link) or name the new sole frame otherwise (frame = ...)")
+        parent = model.getFrameId(foot.link, pin.FrameType.BODY)
+        body = model.frames[parent]
+        model.addFrame(pin.Frame(foot.frame, body.parentJoint, parent,
+                                 body.placement * foot.offset(), pin.FrameType.OP_FRAME))
+
+
+def package_dirs(config: RobotConfig) -> list[str]:
+    """Where ``package://`` URIs are resolved: the config's, the URDF's folder and its parents."""
+    folder = config.urdf_path.parent
+    return [str(d) for d in config.package_dirs] + \
+        [str(folder)] + [str(p) for p in folder.parents][:PACKAGE_DIR_LEVELS]
+
+
+def level_on_soles(model: pin.Model, q: FloatArray, feet: Sequence[int],
+                   xy: Sequence[float] = (0.0, 0.0)) -> FloatArray:
+    """The configuration q with its base placed so the soles lie flat on z = 0, over ``xy``.
+
+    The base turns by the smallest rotation that makes the mean of the soles' z axes vertical,
+    then moves so that the soles' mean height is 0 and the base is over ``xy`` (m).
+    """
+    data = model.createData()
+    out = np.array(q, dtype=float)
+    pin.framesForwardKinematics(model, data, out)
+    up = np.mean([data.oMf[f].rotation[:, 2] for f in feet], axis=0)
+    up /= np.linalg.norm(up)
+    axis = np.cross(up, [0.0, 0.0, 1.0])
+    angle = math.atan2(float(np.linalg.norm(axis)), float(up[2]))
+    turn = pin.exp3(axis / np.linalg.norm(axis) * angle) if np.linalg.norm(axis) > 1e-12 \
+        else np.eye(3)
+    base = pin.XYZQUATToSE3(out[:BASE_NQ])
+    base.rotation = turn @ base.rotation
+    out[:BASE_NQ] = pin.SE3ToXYZQUAT(base)
+    pin.framesForwardKinematics(model, data, out)
+    height = float(np.mean([data.oMf[f].translation[2] for f in feet]))
+    out[0], out[1] = xy[0], xy[1]
+    out[2] -= height
+    return out
 
 
 def _convexify_meshes(geom_model: pin.GeometryModel) -> int:
@@ -259,29 +559,23 @@ class RobotModel:
             except (OSError, UnicodeDecodeError) as exc:
                 raise RobotModelError(f'cannot read URDF {config.urdf_path}: {exc}') from exc
         _check_urdf_xml(urdf_xml, where)
-        package_dirs = [str(config.urdf_path.parent)]
-        try:
-            self.model = pin.buildModelFromXML(urdf_xml, pin.JointModelFreeFlyer())
-            self.collision_model = pin.buildGeomFromUrdfString(
-                self.model, urdf_xml, pin.GeometryType.COLLISION, package_dirs=package_dirs)
-            self.visual_model = pin.buildGeomFromUrdfString(
-                self.model, urdf_xml, pin.GeometryType.VISUAL, package_dirs=package_dirs)
-        except (RuntimeError, ValueError) as exc:
-            raise RobotModelError(f'pinocchio cannot load URDF {where}: {exc}') from exc
+        urdf_xml, self.continuous_defaulted = bounded_joints_urdf(
+            urdf_xml, config.joint_limits, where, config.config_path)
+        self.model, self.collision_model, self.visual_model = build_models(
+            urdf_xml, package_dirs(config), where)
         self.meshes_converted = _convexify_meshes(self.collision_model)
         model = self.model
+        add_sole_frames(model, config.feet)
+        self.srdf = parse_srdf(read_srdf(config.srdf_path), str(config.srdf_path)) \
+            if config.srdf_path is not None else None
         if model.nq - BASE_NQ != model.nv - BASE_NV:
             bad = [model.names[j] for j in range(2, model.njoints) if model.nqs[j] != 1]
             raise RobotModelError(
                 f'URDF {where}: only 1-DoF actuated joints are supported; not: {", ".join(bad)}')
         self.joint_names: tuple[str, ...] = tuple(model.names[j] for j in range(2, model.njoints))
+        # Every joint is bounded: bounded_joints_urdf refused or bounded the others.
         self.lower: FloatArray = np.array(model.lowerPositionLimit[BASE_NQ:], dtype=float)
         self.upper: FloatArray = np.array(model.upperPositionLimit[BASE_NQ:], dtype=float)
-        unlimited = ~(np.isfinite(self.lower) & np.isfinite(self.upper)) | \
-            (self.lower >= self.upper)
-        # URDF continuous/limitless joints: bound them to one turn so sampling is defined.
-        self.lower[unlimited] = -math.pi
-        self.upper[unlimited] = math.pi
         self.total_mass = float(pin.computeTotalMass(model))
         # The URDF's <limit effort>, N·m per actuated joint (0 where the URDF gives none).
         self.effort_limits: FloatArray = np.array(model.effortLimit[BASE_NV:], dtype=float)
@@ -298,8 +592,38 @@ class RobotModel:
             for link in pair:
                 if link not in link_names:
                     raise RobotModelError(choices_message('link in skip_pairs', link, link_names))
+        self.skip_pairs = config.skip_pairs + self._srdf_pairs(link_names)
         self.self_collision_pairs: tuple[tuple[int, int], ...] = self._self_pairs()
         self.joint_index = {name: i for i, name in enumerate(self.joint_names)}
+        self.srdf_joints = self._srdf_state()
+
+    def _srdf_pairs(self, link_names: set[str]) -> tuple[tuple[str, str], ...]:
+        """The SRDF's disabled pairs (none without an SRDF)."""
+        if self.srdf is None:
+            return ()
+        for pair in self.srdf.disabled_pairs:
+            for link in pair:
+                if link not in link_names:
+                    raise RobotModelError(choices_message(
+                        f'link in the disable_collisions of {self.config.srdf_path}', link,
+                        link_names))
+        return self.srdf.disabled_pairs
+
+    def _srdf_state(self) -> tuple[tuple[str, float], ...]:
+        """The joints of the config's srdf_state (none without one)."""
+        state = self.config.srdf_state
+        if state is None or self.srdf is None:
+            return ()
+        if state not in self.srdf.states:
+            raise RobotModelError(choices_message(
+                f'group_state of {self.config.srdf_path}', state, self.srdf.states))
+        values = self.srdf.states[state]
+        for name, _ in values:
+            if name not in self.joint_names:
+                raise RobotModelError(choices_message(
+                    f'joint in group_state {state!r} of {self.config.srdf_path}', name,
+                    self.joint_names))
+        return values
 
     def _geom_link(self, geom: pin.GeometryObject) -> str:
         return str(self.model.frames[geom.parentFrame].name)
@@ -307,7 +631,7 @@ class RobotModel:
     def _self_pairs(self) -> tuple[tuple[int, int], ...]:
         """Robot-robot geometry pairs to check: not on one joint, not parent-child, not skipped."""
         model = self.model
-        skip = {frozenset(p) for p in self.config.skip_pairs}
+        skip = {frozenset(p) for p in self.skip_pairs}
         geoms = self.collision_model.geometryObjects
         pairs = []
         for a in range(len(geoms)):
@@ -326,11 +650,42 @@ class RobotModel:
         q[BASE_POSITION] = self.config.base_position
         q[BASE_ORIENTATION] = self.config.base_orientation_xyzw
         joints = np.clip(np.zeros(len(self.joint_names)), self.lower, self.upper)
+        for name, value in self.srdf_joints:
+            joints[self.joint_index[name]] = value
         for name, value in self.config.nominal_joints:
             if name not in self.joint_index:
                 raise RobotModelError(choices_message('joint in [nominal.joints]', name,
                                                       self.joint_names))
             joints[self.joint_index[name]] = value
         q[BASE_NQ:] = np.clip(joints, self.lower, self.upper)
+        if self.config.level_base:
+            q = level_on_soles(self.model, q, self.foot_frame_ids, self.config.base_position[:2])
         return q
+
+
+# Meshes read once per process: a robot's visual and collision shapes are often the same
+# files, and mpm-config loads a robot more than once (a dense STL takes seconds to parse).
+_MESH_LOADER = coal.CachedMeshLoader()
+
+
+def build_models(urdf_xml: str, package_dirs: Sequence[str],
+                 where: str) -> tuple[pin.Model, pin.GeometryModel, pin.GeometryModel]:
+    """The floating-base model, collision and visual geometry of URDF text (pinocchio).
+
+    Raises:
+        RobotModelError: pinocchio refuses the URDF or a mesh does not load (one line).
+
+    """
+    try:
+        model = pin.buildModelFromXML(urdf_xml, pin.JointModelFreeFlyer())
+        collision = pin.buildGeomFromUrdfString(model, urdf_xml, pin.GeometryType.COLLISION,
+                                                package_dirs=list(package_dirs),
+                                                mesh_loader=_MESH_LOADER)
+        visual = pin.buildGeomFromUrdfString(model, urdf_xml, pin.GeometryType.VISUAL,
+                                             package_dirs=list(package_dirs),
+                                             mesh_loader=_MESH_LOADER)
+    except (RuntimeError, ValueError) as exc:
+        message = ' '.join(str(exc).split())
+        raise RobotModelError(f'pinocchio cannot load URDF {where}: {message}') from exc
+    return model, collision, visual
 

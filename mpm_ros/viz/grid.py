@@ -36,6 +36,7 @@ TITLE_PX = 44
 # Each label line after the first two takes this much more of the panel's top.
 LABEL_LINE_PX = 16
 SUPPORT_RGBA = (0.20, 0.65, 0.25, 0.45)
+OUTLINE_RGB = (0.08, 0.35, 0.12)
 GROUND_RGB = (0.90, 0.90, 0.88)
 REFERENCE_BACKGROUNDS = ((0.91, 0.95, 1.0), (1.0, 0.93, 0.91))
 GROUND_EDGE_RGB = (0.72, 0.72, 0.70)
@@ -79,6 +80,7 @@ class _Stage:
     ground: FloatArray
     grid: list[FloatArray]
     support: FloatArray
+    outlines: tuple[FloatArray, ...] = ()
 
 
 def _draw_panel(figure: Figure, rect: tuple[float, float, float, float], stage: _Stage,
@@ -100,6 +102,9 @@ def _draw_panel(figure: Figure, rect: tuple[float, float, float, float], stage: 
     axes.add_collection(PolyCollection([stage.support], facecolors=[SUPPORT_RGBA],
                                        edgecolors=[SUPPORT_RGBA[:3]], linewidths=1.0,
                                        zorder=1.3))
+    for outline in stage.outlines:
+        axes.add_patch(Polygon(outline, closed=True, fill=False, edgecolor=OUTLINE_RGB,
+                               linewidth=1.2, zorder=1.35))
     axes.plot([drawing.com[0]], [drawing.com[1]], marker='o', markersize=4, color='black',
               zorder=1.4)
     axes.add_collection(PolyCollection(
@@ -109,7 +114,8 @@ def _draw_panel(figure: Figure, rect: tuple[float, float, float, float], stage: 
 
 def render_postures(problem: PostureProblem, postures: Sequence[tuple[str, FloatArray]],
                     path: str | Path, obstacles: Sequence[Obstacle] | None = None,
-                    columns: int | None = None, reference_panels: int = 0) -> Path:
+                    columns: int | None = None, reference_panels: int = 0,
+                    ground_outlines: Sequence[FloatArray] = ()) -> Path:
     """Draw configurations to one PNG: a grid of panels, same view and limits in each.
 
     Args:
@@ -120,6 +126,8 @@ def render_postures(problem: PostureProblem, postures: Sequence[tuple[str, Float
         obstacles: drawn semi-transparent; None: the problem's, () for none.
         columns: panels per row; None picks a grid about 1.5 times wider than high.
         reference_panels: how many leading panels are references (tinted backgrounds).
+        ground_outlines: polygons on the ground (k × 3, world, metres) outlined in every panel,
+            e.g. the soles.
 
     Returns:
         ``path`` as a Path. The image is ``columns * PANEL_WIDTH_PX`` wide and
@@ -158,7 +166,8 @@ def render_postures(problem: PostureProblem, postures: Sequence[tuple[str, Float
     xlim, ylim = _limits(bounds, PANEL_WIDTH_PX, PANEL_HEIGHT_PX - title_px)
     hull = np.asarray(problem.support_hull, dtype=float)
     stage = _Stage(xlim, ylim, ground, ground_grid(corners[0, :2], corners[2, :2], camera),
-                   camera.project(np.column_stack([hull, np.zeros(len(hull))])))
+                   camera.project(np.column_stack([hull, np.zeros(len(hull))])),
+                   tuple(camera.project(np.asarray(o, dtype=float)) for o in ground_outlines))
 
     figure = Figure(figsize=(columns * PANEL_WIDTH_PX / DPI, rows * PANEL_HEIGHT_PX / DPI),
                     dpi=DPI, facecolor='white')

@@ -118,10 +118,13 @@ def _triangles(vertices: FloatArray, triangles: npt.NDArray[np.int64]) -> list[F
     return [FaceBatch(corners[keep], normals[keep] / length[keep, None], two_sided=True)]
 
 
-def _convex_faces(points: FloatArray, normals: FloatArray, offsets: FloatArray) -> list[FaceBatch]:
+def _convex_faces(points: FloatArray, normals: FloatArray) -> list[FaceBatch]:
     """Faces of a convex polytope from its hull planes: the points on each plane, in order."""
     scale = max(float(np.ptp(points, axis=0).max()), 1e-9)
     middle = points.mean(axis=0)
+    # Each plane's offset is where it supports the points, not coal's stored offsets: those
+    # have the opposite sign (n·p = −offset), which matched only hulls centred on their frame.
+    offsets = (points @ normals.T).max(axis=0)
     faces: dict[int, list[FloatArray]] = {}
     face_normals: dict[int, list[FloatArray]] = {}
     seen: list[FloatArray] = []
@@ -169,8 +172,7 @@ def shape_faces(geometry: coal.CollisionGeometry, cell: float = MAX_CELL_M) -> l
         return _triangles(vertices, triangles)
     if isinstance(geometry, coal.ConvexBase) and geometry.num_normals_and_offsets > 0:
         return _convex_faces(np.asarray(geometry.points(), dtype=float),
-                             np.asarray(geometry.normals(), dtype=float),
-                             np.asarray(geometry.offsets(), dtype=float).reshape(-1))
+                             np.asarray(geometry.normals(), dtype=float))
     box = local_box(geometry)
     if box is None:
         return []
