@@ -368,14 +368,9 @@ def bounded_joints_urdf(text: str, limits: Sequence[tuple[str, float, float]], w
         elif kind == 'continuous':
             lower, upper = CONTINUOUS_RANGE
             defaulted.append(name)
+        elif _has_range(joint):
+            continue
         else:
-            try:
-                lower = float(limit.get('lower', 'nan')) if limit is not None else math.nan
-                upper = float(limit.get('upper', 'nan')) if limit is not None else math.nan
-            except ValueError:
-                lower = upper = math.nan
-            if lower < upper:
-                continue
             unit = 'm' if kind == 'prismatic' else 'rad'
             raise RobotModelError(
                 f'URDF {where}: joint {name!r} ({kind}) has no position limits; bound it with '
@@ -391,6 +386,24 @@ def bounded_joints_urdf(text: str, limits: Sequence[tuple[str, float, float]], w
     if not changed:
         return text, ()
     return ElementTree.tostring(root, encoding='unicode'), tuple(defaulted)
+
+
+def _has_range(joint: ElementTree.Element) -> bool:
+    """The URDF joint's <limit> gives lower < upper (continuous joints have none)."""
+    limit = joint.find('limit')
+    if joint.get('type') == 'continuous' or limit is None:
+        return False
+    try:
+        return float(limit.get('lower', 'nan')) < float(limit.get('upper', 'nan'))
+    except ValueError:
+        return False
+
+
+def joints_without_limits(text: str) -> tuple[tuple[str, str], ...]:
+    """(name, type) of the revolute and prismatic joints of URDF text with no position range."""
+    root = ElementTree.fromstring(text)
+    return tuple((str(j.get('name')), str(j.get('type'))) for j in root.iter('joint')
+                 if j.get('type') in ('revolute', 'prismatic') and not _has_range(j))
 
 
 def read_srdf(path: Path) -> str:

@@ -33,6 +33,7 @@ import itertools
 import math
 import os
 from pathlib import Path
+import xml.etree.ElementTree as ElementTree
 
 import coal
 import numpy as np
@@ -48,10 +49,12 @@ from mpm_ros.core.errors import (
 from mpm_ros.core.kinematics import KinematicsModel
 from mpm_ros.core.problem import PostureProblem, ProblemSettings
 from mpm_ros.core.robot import (
+    CONTINUOUS_RANGE,
     ContactSpec,
     FootSpec,
     RobotConfig,
     RobotModel,
+    joints_without_limits,
     level_on_soles,
     load_robot_config,
 )
@@ -67,6 +70,7 @@ MIN_SOLE_M = 0.01  # a sole narrower than this is a line or a point: no rectangl
 SPHERE_SAMPLES = 200
 CYLINDER_SAMPLES = 48
 MIRROR_TOLERANCE_M = 0.02  # the two feet mirror each other within this (x, |y|, height)
+FOOT_LEVEL_M = 0.05  # a foot's lowest point is within this of the robot's lowest
 KNEE_BENDS_RAD = (0.3, 0.15, 0.5, 0.0)  # tried in turn; 0: straight legs
 COM_MARGIN_M = 0.02  # the nominal keeps its COM this far inside the support polygon
 IK_ITERATIONS = 200
@@ -303,7 +307,8 @@ def find_feet(robot: RobotModel) -> tuple[str, str]:
     data = model.createData()
     pin.forwardKinematics(model, data, q)
     joints = sorted((j for j in lowest if j > 1), key=lambda j: lowest[j])
-    for first in joints[:6]:
+    floor = lowest[joints[0]] if joints else 0.0
+    for first in (j for j in joints if lowest[j] < floor + FOOT_LEVEL_M):
         p = data.oMi[first].translation
         for second in joints:
             if second == first or first in model.supports[second] or \
@@ -551,10 +556,14 @@ def limit_pairs(robot: RobotModel, distances: _Distances, margin: float,
             low = float(closest[group].min())
             seen.add((link_a, link_b))
             if 0.0 <= low < margin:
-                found.append(SkipPair(link_a, link_b, f'only near the limits of {names}: '
-                                      f'{low * 1000:.1f} mm at the closest of a {LIMIT_GRID}x'
-                                      f'{LIMIT_GRID} grid of their ranges, never overlapping'))
+                found.append(SkipPair(link_a, link_b, f'near only at limits of {names} '
+                                      f'({low * 1000:.1f} mm), never overlapping'))
     return found
+
+
+def _apart(distance: float) -> str:
+    return f'{distance * 1000:.1f} mm apart' if distance >= 0.0 else \
+        f'overlapping by {-distance * 1000:.1f} mm'
 
 
 def _merge(pairs: Sequence[SkipPair]) -> tuple[SkipPair, ...]:
@@ -593,8 +602,13 @@ def propose_config(urdf: Path, out: Path, srdf: Path | None = None,
     settings = settings or ProblemSettings()
     margin = settings.collision_margin
     name = urdf.stem
-    bare = bare_robot(name, urdf, srdf)
+    unlimited = _unlimited_joints(urdf)
+    limits = [(joint, *CONTINUOUS_RANGE) for joint in unlimited]
+    bare = bare_robot(name, urdf, srdf, limits)
     notes: list[str] = []
+    if unlimited:
+        notes.append(f'no limits in the URDF for {", ".join(unlimited)}: bounded to [-pi, pi] '
+                     'in [limits]; write their real ranges there')
     found = feet is None
     if feet is None:
         feet = find_feet(bare)
@@ -625,14 +639,40 @@ def propose_config(urdf: Path, out: Path, srdf: Path | None = None,
         notes += more
         notes.append(f'nominal: the zero posture with the knees bent {bend:g} rad, legs and '
                      'base by IK (soles flat on z = 0, COM over the middle of the soles)')
-    skips = [SkipPair(a, b, f'{d * 1000:.1f} mm apart at the zero posture')
-             for (a, b), d in at_zero]
-    skips += [SkipPair(a, b, f'{d * 1000:.1f} mm apart at the nominal')
+    skips = [SkipPair(a, b, f'{_apart(d)} at the zero posture') for (a, b), d in at_zero]
+    skips += [SkipPair(a, b, f'{_apart(d)} at the nominal')
               for (a, b), d in distances.near(nominal, margin)]
     skips += limit_pairs(robot, distances, margin, zero)
     skip_pairs = _merge(skips)
-    text = config_text(robot, urdf, out, soles, nominal, skip_pairs, srdf, srdf_state)
+    text = config_text(robot, urdf, out, soles, nominal, skip_pairs, srdf, srdf_state,
+                       unlimited)
     return Proposal(text, soles, nominal, skip_pairs, tuple(notes), found, robot.joint_names)
+
+
+def _unlimited_joints(urdf: Path) -> tuple[str, ...]:
+    """The revolute joints of the URDF without limits (init bounds them to one turn).
+
+    Raises:
+        RobotModelError: the file cannot be read or parsed, or a prismatic joint has no
+            limits (no range to guess).
+
+    """
+    try:
+        text = urdf.read_text()
+    except FileNotFoundError as exc:
+        raise RobotModelError(f'URDF not found: {urdf}') from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RobotModelError(f'cannot read URDF {urdf}: {exc}') from exc
+    try:
+        missing = joints_without_limits(text)
+    except ElementTree.ParseError as exc:
+        raise RobotModelError(f'URDF {urdf} is not well-formed XML: {exc}') from exc
+    for joint, kind in missing:
+        if kind == 'prismatic':
+            raise RobotModelError(f'URDF {urdf}: prismatic joint {joint!r} has no limits; '
+                                  'write its range (metres) in the config: '
+                                  f'[limits] {joint} = [lower, upper]')
+    return tuple(joint for joint, _ in missing)
 
 
 def _relative(path: Path, start: Path) -> str:
@@ -640,12 +680,13 @@ def _relative(path: Path, start: Path) -> str:
 
 
 def _number(value: float) -> str:
-    return f'{value:.6g}' if value != 0.0 else '0.0'
+    # Below a nanometre or nanoradian is the IK's rounding: written as 0.
+    return f'{value:.6g}' if abs(value) > 1e-9 else '0.0'
 
 
 def config_text(robot: RobotModel, urdf: Path, out: Path, soles: Sequence[Sole],
                 nominal: FloatArray, skip_pairs: Sequence[SkipPair], srdf: Path | None,
-                srdf_state: str | None) -> str:
+                srdf_state: str | None, unlimited: Sequence[str] = ()) -> str:
     """The commented TOML of a proposal."""
     folder = out.parent
     lines = [f'# Robot config for mpm_ros, written by mpm-config init from {urdf.name}.',
@@ -676,9 +717,11 @@ def config_text(robot: RobotModel, urdf: Path, out: Path, soles: Sequence[Sole],
         lines += [f'{name} = {_number(float(v))}' for name, v in
                   zip(robot.joint_names, nominal[BASE_NQ:])]
     lines.append('')
-    if robot.continuous_defaulted:
-        lines += ['# Continuous joints, bounded to [-pi, pi] by default: narrow them here.',
-                  '[limits]']
+    if robot.continuous_defaulted or unlimited:
+        lines += ["# Joint bounds over the URDF's, radians. Continuous joints are bounded to",
+                  '# [-pi, pi] by default: narrow them here.', '[limits]']
+        lines += [f'{name} = [-3.14159, 3.14159]  # no limits in the URDF: write its range'
+                  for name in unlimited]
         lines += [f'# {name} = [-3.14159, 3.14159]' for name in robot.continuous_defaulted]
         lines.append('')
     lines += ['[collision]']
