@@ -69,6 +69,33 @@ def test_a_joint_without_limits_is_bounded_by_init_and_written_to_limits(search,
     assert run(['check', str(tmp_path / 'robot.toml')]) == 0
 
 
+SRDF = """<robot name="gen">
+  <group_state name="crouch" group="legs">
+    <joint name="left_knee" value="0.8"/><joint name="right_knee" value="0.8"/>
+    <joint name="left_hip_y" value="-0.4"/><joint name="right_hip_y" value="-0.4"/>
+    <joint name="left_ankle_y" value="-0.4"/><joint name="right_ankle_y" value="-0.4"/>
+  </group_state>
+  <disable_collisions link1="torso" link2="left_arm_forearm" reason="Never"/>
+</robot>
+"""
+
+
+def test_init_takes_the_nominal_and_skipped_pairs_from_an_srdf(tmp_path, capsys):
+    robot = make_robot(tmp_path, 2, 'box')
+    (tmp_path / 'robot.srdf').write_text(SRDF)
+    out = tmp_path / 'robot.toml'
+    assert run(['init', str(robot.urdf), '--srdf', str(tmp_path / 'robot.srdf'), '--out',
+                str(out), '--no-png']) == 0
+    assert "nominal: the SRDF state 'crouch'" in capsys.readouterr().out
+    config = load_robot_config(out)
+    assert config.srdf_state == 'crouch' and config.level_base
+    assert config.srdf_path == (tmp_path / 'robot.srdf').resolve()
+    assert run(['check', str(out)]) == 0
+    model = RobotModel(config)
+    assert model.nominal_configuration()[7 + model.joint_index['left_knee']] == 0.8
+    assert ('torso', 'left_arm_forearm') in model.skip_pairs
+
+
 def test_init_reproduces_warec1s_feet_soles_and_skip_pairs(tmp_path):
     out = tmp_path / 'warec1.toml'
     assert run(['init', str(urdf_dir() / 'warec1.urdf'), '--out', str(out), '--no-png',

@@ -323,16 +323,22 @@ def _contact(section: Any, path: Path) -> ContactSpec:
     return ContactSpec(friction, share)
 
 
+def _robot_root(text: str, kind: str, where: str) -> ElementTree.Element:
+    """The <robot> element of URDF or SRDF text; RobotModelError naming what is wrong."""
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as exc:
+        raise RobotModelError(f'{kind} {where} is not well-formed XML: {exc}') from exc
+    if root.tag != 'robot':
+        raise RobotModelError(f'{kind} {where}: the root element is <{root.tag}>, not <robot>')
+    return root
+
+
 def _check_urdf_xml(text: str, where: str) -> None:
     """Refuse XML that is not a URDF before pinocchio sees it (clearer errors, no crash)."""
     if len(text.encode()) > MAX_URDF_BYTES:
         raise RobotModelError(f'URDF {where} is larger than {MAX_URDF_BYTES // 2**20} MiB')
-    try:
-        root = ElementTree.fromstring(text)
-    except ElementTree.ParseError as exc:
-        raise RobotModelError(f'URDF {where} is not well-formed XML: {exc}') from exc
-    if root.tag != 'robot':
-        raise RobotModelError(f'URDF {where}: the root element is <{root.tag}>, not <robot>')
+    root = _robot_root(text, 'URDF', where)
     if root.find('link') is None:
         raise RobotModelError(f'URDF {where} has no <link>')
 
@@ -445,12 +451,7 @@ def parse_srdf(text: str, where: str) -> Srdf:
         RobotModelError: not well-formed XML, not a <robot>, a malformed entry.
 
     """
-    try:
-        root = ElementTree.fromstring(text)
-    except ElementTree.ParseError as exc:
-        raise RobotModelError(f'SRDF {where} is not well-formed XML: {exc}') from exc
-    if root.tag != 'robot':
-        raise RobotModelError(f'SRDF {where}: the root element is <{root.tag}>, not <robot>')
+    root = _robot_root(text, 'SRDF', where)
     pairs = []
     for entry in root.iter('disable_collisions'):
         first, second = entry.get('link1'), entry.get('link2')

@@ -28,7 +28,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 import itertools
 import math
 import os
@@ -123,6 +123,7 @@ class Proposal:
         skip_pairs: the pairs skipped, with their reasons.
         notes: what was guessed and what to check, one line each.
         feet_found: the feet were found (not given).
+        joint_names: the robot's joints, in the order of ``nominal_q[7:]``.
 
     """
 
@@ -132,7 +133,7 @@ class Proposal:
     skip_pairs: tuple[SkipPair, ...]
     notes: tuple[str, ...]
     feet_found: bool
-    joint_names: tuple[str, ...] = field(default=())
+    joint_names: tuple[str, ...]
 
 
 # -- geometry ------------------------------------------------------------------------------
@@ -459,6 +460,9 @@ def standing_nominal(robot: RobotModel, margin: float, near_at_zero: set[str],
     notes: list[str] = []
     if not bends:
         notes.append('no knee found (a leg with fewer than three pitch joints): straight legs')
+    else:
+        names = [robot.joint_names[column - BASE_NV] for column, _ in bends]
+        notes.append(f'knees: {", ".join(names)} (the middle pitch joint of each leg)')
     failures = []
     for bend in KNEE_BENDS_RAD if bends else (0.0,):
         q = zero.copy()
