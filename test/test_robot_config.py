@@ -188,3 +188,24 @@ def test_srdf_disabled_pairs_are_skipped_and_a_group_state_is_the_nominal(robot_
     (urdf.parent / 'robot.srdf').write_text('<robot><disable_collisions link1="a"/>')
     with pytest.raises(RobotModelError, match='robot.srdf is not well-formed XML'):
         RobotModel(load_robot_config(path))
+
+
+def test_package_uris_resolve_in_package_dirs_and_a_missing_mesh_is_one_line(tmp_path):
+    robot = make_robot(tmp_path, 2, 'mesh')
+    package = tmp_path / 'share' / 'my_robot_description'
+    package.mkdir(parents=True)
+    (tmp_path / 'foot.obj').rename(package / 'foot.obj')
+    robot.urdf.write_text(robot.urdf.read_text().replace(
+        'filename="foot.obj"', 'filename="package://my_robot_description/foot.obj"'))
+    feet = [f"link = '{robot.feet[0]}'", f"link = '{robot.feet[1]}'"]
+    path = robot.urdf.with_name('robot.toml')
+    path.write_text(config_text(robot.urdf, feet).replace(
+        '[robot]\n', "[robot]\npackage_dirs = ['share']\n"))
+    model = RobotModel(load_robot_config(path))
+    assert model.meshes_converted == 2
+    path.write_text(config_text(robot.urdf, feet))
+    with pytest.raises(RobotModelError) as error:
+        RobotModel(load_robot_config(path))
+    assert 'pinocchio cannot load URDF' in str(error.value)
+    assert 'my_robot_description/foot.obj' in str(error.value)
+    assert '\n' not in str(error.value)

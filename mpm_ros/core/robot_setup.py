@@ -609,6 +609,7 @@ def propose_config(urdf: Path, out: Path, srdf: Path | None = None,
     unlimited = _unlimited_joints(urdf)
     limits = [(joint, *CONTINUOUS_RANGE) for joint in unlimited]
     bare = bare_robot(name, urdf, srdf, limits)
+    name = str(bare.model.name) or name  # the URDF's <robot name>
     notes: list[str] = []
     if unlimited:
         notes.append(f'no limits in the URDF for {", ".join(unlimited)}: bounded to [-pi, pi] '
@@ -768,7 +769,8 @@ def check_config(path: Path, settings: ProblemSettings | None = None) -> list[Fi
     findings = []
     kinds: dict[str, int] = {}
     for geom in robot.collision_model.geometryObjects:
-        kind = type(geom.geometry).__name__
+        kind = 'mesh' if isinstance(geom.geometry, coal.ConvexBase) else \
+            type(geom.geometry).__name__.lower()
         kinds[kind] = kinds.get(kind, 0) + 1
     summary = ', '.join(f'{n} {k}' for k, n in sorted(kinds.items()))
     findings.append(Finding('ok', f'{robot.config.name}: {robot.total_mass:.1f} kg, '
