@@ -357,7 +357,7 @@ def knees(robot: RobotModel, feet: Sequence[int], q: FloatArray) -> list[tuple[i
         chain = [j for j in model.supports[model.frames[frame_id].parentJoint] if j > 1]
         pitch = [j for j in chain if model.nvs[j] == 1
                  and abs(axes[1, model.idx_vs[j]]) > PITCH_AXIS
-                 and model.joints[j].shortname().startswith(('JointModelR', 'JointModelRevolute'))]
+                 and model.joints[j].shortname().startswith('JointModelR')]  # revolute
         if len(pitch) < 3:
             continue
         middle = pitch[len(pitch) // 2]
@@ -366,8 +366,8 @@ def knees(robot: RobotModel, feet: Sequence[int], q: FloatArray) -> list[tuple[i
         sign = -1.0 if velocity[0] > 0.0 else 1.0
         index = column - BASE_NV
         lower, upper = robot.lower[index], robot.upper[index]
-        if not lower <= sign * 0.15 <= upper:
-            sign = -sign
+        if not lower <= sign * min(b for b in KNEE_BENDS_RAD if b > 0.0) <= upper:
+            sign = -sign  # the limits bend this knee the other way
         found.append((column, sign))
     return found
 
