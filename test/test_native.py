@@ -11,6 +11,7 @@ is compared with DAQP on the wrench QPs it replaces and on random QPs, infeasibl
 """
 
 from dataclasses import replace
+import math
 from pathlib import Path
 
 import daqp
@@ -321,3 +322,20 @@ def test_kernel_pieces_keep_their_order():
         reference.kinematics.at(x, True), shuffled)
     close(values, expected, 'rows')
     close(jacobian, expected_jacobian, 'row Jacobian')
+
+
+@pytest.mark.parametrize('bad', [math.nan, math.inf, 1e300])
+def test_non_finite_points_give_non_finite_values_on_both_engines(bad):
+    """A NaN, infinite or absurd coordinate never gives a finite-looking answer."""
+    compiled, reference = both_engines(SPECS['S1'])
+    for index in (10, 30):  # an arm's joint (the feet hold), a leg's (they do not)
+        x = reference.nominal_x
+        x[index] = bad
+        for problem in (compiled, reference):
+            evaluation = problem.evaluate(x)
+            assert not evaluation.finite
+            assert not problem.linearize(evaluation, True).finite
+        ours, theirs = compiled.project(x), reference.project(x)
+        assert (ours is None) == (theirs is None)
+        if theirs is not None:  # the feet reached (an arm's joint): the same projection
+            np.testing.assert_allclose(ours, theirs, rtol=0.0, atol=1e-12)

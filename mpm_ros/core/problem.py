@@ -349,7 +349,7 @@ class PostureProblem:
         :meth:`~mpm_ros.core.terms.feet.FeetProjection.project`, with ``near``'s feet Jacobian
         (a linearization at a nearby point, e.g. a line search's) for its chord method.
         """
-        if self.native is not None:
+        if self.native is not None and np.isfinite(x).all():  # NaN: the reference's answer
             return self.native.project(x, near)
         return self.projection.project(x, None if near is None else near.eq_jacobian)
 

@@ -588,12 +588,17 @@ class PostureKernel {
     return step;
   }
 
+  // max |v_i|, NaN when any entry is not finite (as numpy's max; Eigen's may skip NaN).
+  static double largest(const VectorXd& v) {
+    return v.allFinite() ? v.cwiseAbs().maxCoeff() : std::numeric_limits<double>::quiet_NaN();
+  }
+
   // x moved onto both feet's targets, or None (FeetProjection.project).
   bp::object project(const VectorXd& x, const bp::object& near) {
     Scope scope(timers_, PROJECTION);
     VectorXd q = x;
     VectorXd error = feet_error(q);
-    double worst = error.cwiseAbs().maxCoeff();
+    double worst = largest(error);
     if (!near.is_none() && std::isfinite(worst)) {
       const MatrixXd jacobian = bp::extract<MatrixXd>(near);
       if (!(chord_jacobian_.rows() == jacobian.rows() && chord_jacobian_.cols() == jacobian.cols() &&
@@ -607,7 +612,7 @@ class PostureKernel {
         if (worst <= PROJECTION_TOLERANCE || !usable) break;
         const VectorXd moved = integrate(q, chord(error));
         const VectorXd moved_error = feet_error(moved);
-        const double moved_worst = moved_error.cwiseAbs().maxCoeff();
+        const double moved_worst = largest(moved_error);
         if (!(moved_worst <= 0.5 * worst)) break;
         q = moved;
         error = moved_error;
@@ -626,11 +631,11 @@ class PostureKernel {
         FeetStep step = feet_step(jacobian, q, damping, nullptr);
         if (!step.valid()) return bp::object();
         VectorXd move = step(error);
-        const double longest = move.cwiseAbs().maxCoeff();
+        const double longest = largest(move);
         if (longest > PROJECTION_STEP) move *= PROJECTION_STEP / longest;
         const VectorXd moved = integrate(q, move);
         const VectorXd moved_error = feet_error(moved);
-        const double moved_worst = moved_error.cwiseAbs().maxCoeff();
+        const double moved_worst = largest(moved_error);
         if (moved_worst < worst) {
           q = moved;
           error = moved_error;
@@ -651,6 +656,7 @@ class PostureKernel {
   // Values at q (PostureProblem.evaluate): (cost, eq, group_values, pairs, distances,
   // torques, wrenches, nu, active, slack, torque_value, witness pieces...).
   bp::tuple evaluate(const VectorXd& q) {
+    if (!q.allFinite()) return non_finite_evaluation();
     kinematics(q);
     const MatrixXd jc = foot_jacobians();
     TorqueState torque = torque_state(q, jc);
@@ -691,6 +697,38 @@ class PostureKernel {
                           torque.wrenches, torque.nu, torque.active, torque.slack, torque.value,
                           bp::make_tuple(witnesses.pairs, witnesses.points_a, witnesses.points_b,
                                          witnesses.normals_a));
+  }
+
+  // A point with a NaN or infinite coordinate: NaN values of the usual shapes and no pair near
+  // (what the reference computes there), without handing NaN to the collision queries.
+  bp::tuple non_finite_evaluation() const {
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    const Index n_feet = SPATIAL * static_cast<Index>(feet_.size());
+    const Index n_joints = nominal_joints_.size();
+    const Index n_wrench = mode_ == GRAVITY ? 0 : n_feet;
+    const Index n_nu = mode_ == GRAVITY ? 0 : BASE_NV;
+    Pieces none;
+    none.resize(0);
+    return bp::make_tuple(nan, VectorXd(VectorXd::Constant(n_feet, nan)),
+                          VectorXd(VectorXd::Constant(com_offsets_.size(), nan)), VectorXi(0), VectorXd(0),
+                          VectorXd(VectorXd::Constant(n_joints, nan)), VectorXd(VectorXd::Constant(n_wrench, nan)),
+                          VectorXd(VectorXd::Constant(n_nu, nan)), VectorXi(0), nan, nan,
+                          bp::make_tuple(none.pairs, none.points_a, none.points_b,
+                                         none.normals_a));
+  }
+
+  bp::tuple non_finite_linearization(Index n_pieces, bool curvature) const {
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    const Index nv = model_.nv, n_feet = SPATIAL * static_cast<Index>(feet_.size());
+    const Index n_com = com_offsets_.size();
+    bp::object model;
+    if (curvature) model = bp::object(MatrixXd(MatrixXd::Constant(nv, nv, nan)));
+    return bp::make_tuple(VectorXd(VectorXd::Constant(nv, nan)), model,
+                          MatrixXd(MatrixXd::Constant(n_feet, nv, nan)),
+                          VectorXd(VectorXd::Constant(n_com, nan)),
+                          MatrixXd(MatrixXd::Constant(n_com, nv, nan)),
+                          VectorXd(VectorXd::Constant(n_pieces, nan)),
+                          MatrixXd(MatrixXd::Constant(n_pieces, nv, nan)));
   }
 
   // The torque cost's gradient (and Gauss–Newton residual Jacobian R) at q with the state's
@@ -747,6 +785,7 @@ class PostureKernel {
                       const VectorXd& nu, const VectorXi& active, const VectorXi& piece_pairs,
                       const MatrixXd& points_a, const MatrixXd& points_b,
                       const MatrixXd& normals_a, bool curvature) {
+    if (!q.allFinite()) return non_finite_linearization(piece_pairs.size(), curvature);
     if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
     const MatrixXd jc = foot_jacobians();
     VectorXd gradient;
