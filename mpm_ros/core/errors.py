@@ -12,6 +12,10 @@ class RobotModelError(MpmError):
     """The URDF or the robot config cannot be used (missing, unparsable, inconsistent)."""
 
 
+class UnreadableFileError(RobotModelError):
+    """A file the user named is refused: missing, not a regular file, too large, not text."""
+
+
 class ConfigError(MpmError):
     """A run or problem setting is out of range or not one of the valid choices."""
 

@@ -42,11 +42,23 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from mpm_ros.core.errors import RobotModelError, choices_message
+from mpm_ros.core.errors import RobotModelError, UnreadableFileError, choices_message
+from mpm_ros.core.files import (
+    MAX_CONFIG_BYTES,
+    MAX_MESH_BYTES,
+    MAX_ROBOT_MESH_BYTES,
+    MAX_URDF_BYTES,
+    checked_file,
+    read_user_text,
+    resource_path,
+    resource_search_dirs,
+    size_text,
+)
 from mpm_ros.core.types import BASE_NQ, BASE_NV, BASE_ORIENTATION, BASE_POSITION, FloatArray
 
 DEFAULT_CONFIG_NAME = 'warec1.toml'
-MAX_URDF_BYTES = 10 * 1024 * 1024
+# The meshes pinocchio loads: those of a link's collision and visual geometry.
+MESH_ELEMENTS = ('link/collision/geometry/mesh', 'link/visual/geometry/mesh')
 
 
 @dataclass(frozen=True)
@@ -123,15 +135,13 @@ def load_robot_config(path: str | Path, urdf_override: str | Path | None = None)
 
     Raises:
         RobotModelError: missing file, TOML syntax error, missing or malformed field.
+        UnreadableFileError: a file the rules of :mod:`mpm_ros.core.files` refuse.
 
     """
     path = Path(path)
+    text = read_user_text(path, 'robot config', MAX_CONFIG_BYTES)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise RobotModelError(f'robot config not found: {path}') from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RobotModelError(f'cannot read robot config {path}: {exc}') from exc
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RobotModelError(f'robot config {path} is not valid TOML: {exc}') from exc
     try:
@@ -205,7 +215,7 @@ def _contact(section: Any, path: Path) -> ContactSpec:
     return ContactSpec(friction, share)
 
 
-def _check_urdf_xml(text: str, where: str) -> None:
+def _check_urdf_xml(text: str, where: str) -> ElementTree.Element:
     """Refuse XML that is not a URDF before pinocchio sees it (clearer errors, no crash)."""
     if len(text.encode()) > MAX_URDF_BYTES:
         raise RobotModelError(f'URDF {where} is larger than {MAX_URDF_BYTES // 2**20} MiB')
@@ -217,6 +227,46 @@ def _check_urdf_xml(text: str, where: str) -> None:
         raise RobotModelError(f'URDF {where}: the root element is <{root.tag}>, not <robot>')
     if root.find('link') is None:
         raise RobotModelError(f'URDF {where} has no <link>')
+    return root
+
+
+def _with_checked_meshes(root: ElementTree.Element, text: str, package_dirs: list[str],
+                         where: str) -> str:
+    """The URDF with each mesh named by the file checked for it (before pinocchio reads any).
+
+    Each mesh is found as pinocchio would find it and checked by the rules of
+    :mod:`mpm_ros.core.files` (a regular file within :data:`MAX_MESH_BYTES`, every reference
+    together within :data:`MAX_ROBOT_MESH_BYTES`); it is then named by its resolved path, so
+    pinocchio reads the file that was checked.
+
+    Raises:
+        RobotModelError: a mesh not found, or refused (the message names it and the rule).
+
+    """
+    meshes = [m for pattern in MESH_ELEMENTS for m in root.findall(pattern)]
+    if not meshes:
+        return text
+    search_dirs = resource_search_dirs(package_dirs)
+    total = 0
+    for mesh in meshes:
+        filename = mesh.get('filename', '')
+        try:
+            found = resource_path(filename, search_dirs)
+            if found is None:
+                raise RobotModelError(f'mesh {filename[:200]!r} not found (looked in '
+                                      f'{", ".join(search_dirs)})')
+            resolved, size = checked_file(found, 'mesh', MAX_MESH_BYTES)
+        except UnreadableFileError as exc:
+            raise UnreadableFileError(f'URDF {where}: {exc}') from exc
+        except RobotModelError as exc:
+            raise RobotModelError(f'URDF {where}: {exc}') from exc
+        total += size
+        if total > MAX_ROBOT_MESH_BYTES:
+            raise UnreadableFileError(
+                f'URDF {where} refused: its meshes add up to more than the '
+                f'{size_text(MAX_ROBOT_MESH_BYTES)} limit of a robot (at {filename[:200]!r})')
+        mesh.set('filename', str(resolved))
+    return ElementTree.tostring(root, encoding='unicode')
 
 
 def _convexify_meshes(geom_model: pin.GeometryModel) -> int:
@@ -252,14 +302,10 @@ class RobotModel:
         self.config = config
         where = '<robot_description>' if urdf_xml is not None else str(config.urdf_path)
         if urdf_xml is None:
-            try:
-                urdf_xml = config.urdf_path.read_text()
-            except FileNotFoundError as exc:
-                raise RobotModelError(f'URDF not found: {config.urdf_path}') from exc
-            except (OSError, UnicodeDecodeError) as exc:
-                raise RobotModelError(f'cannot read URDF {config.urdf_path}: {exc}') from exc
-        _check_urdf_xml(urdf_xml, where)
+            urdf_xml = read_user_text(config.urdf_path, 'URDF', MAX_URDF_BYTES)
+        root = _check_urdf_xml(urdf_xml, where)
         package_dirs = [str(config.urdf_path.parent)]
+        urdf_xml = _with_checked_meshes(root, urdf_xml, package_dirs, where)
         try:
             self.model = pin.buildModelFromXML(urdf_xml, pin.JointModelFreeFlyer())
             self.collision_model = pin.buildGeomFromUrdfString(

@@ -37,12 +37,13 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.errors import InvalidInputError, MpmError, RobotModelError
+from mpm_ros.core.files import MAX_URDF_BYTES, size_text, unsafe_resource
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import problem_settings
 from mpm_ros.core.posture import Posture
 from mpm_ros.core.problem import PostureSpec
-from mpm_ros.core.robot import MAX_URDF_BYTES, RobotModel
+from mpm_ros.core.robot import RobotModel
 from mpm_ros.core.search import RunResult
 from mpm_ros.core.selection import Suggestion
 from mpm_ros.core.shapes import PlacedShapes, local_box
@@ -76,12 +77,6 @@ MARKER_TYPE_NAMES: dict[int, str] = {
     Marker.TRIANGLE_LIST: 'TRIANGLE_LIST'}
 
 
-def _size(n_bytes: int) -> str:
-    if n_bytes >= 1024 * 1024:
-        return f'{n_bytes / (1024 * 1024):.1f} MiB'
-    return f'{n_bytes / 1024:.1f} KiB'
-
-
 def deserialize_bounded(data: bytes, msg_type: type[MsgT], max_bytes: int, what: str) -> MsgT:
     """Deserialize a raw (CDR) message, refusing it unread when larger than ``max_bytes``.
 
@@ -91,7 +86,8 @@ def deserialize_bounded(data: bytes, msg_type: type[MsgT], max_bytes: int, what:
     """
     if len(data) > max_bytes:
         raise InvalidInputError(
-            f'{what} of {_size(len(data))} ignored: larger than the {_size(max_bytes)} limit')
+            f'{what} of {size_text(len(data))} ignored: larger than the '
+            f'{size_text(max_bytes)} limit')
     try:
         return deserialize_message(data, msg_type)
     except Exception as exc:  # noqa: BLE001 - rmw raises RMWError, TypeError, ... on garbage
@@ -349,23 +345,6 @@ def apply_marker_array(
 # -- robot_description -----------------------------------------------------------------------
 
 
-def _unsafe_resource(filename: str) -> str | None:
-    """Why a URDF resource path may point outside the package, or None when it cannot."""
-    if '\x00' in filename:
-        return 'contains a NUL byte'
-    if filename.startswith('package://'):
-        path = filename[len('package://'):]
-    elif '://' in filename:
-        return 'only package:// URIs and relative paths are allowed'
-    else:
-        path = filename
-    if path.startswith(('/', '\\', '~')) or (len(path) > 1 and path[1] == ':'):
-        return 'is an absolute path'
-    if any(part == '..' for part in path.replace('\\', '/').split('/')):
-        return "climbs out of its package with '..'"
-    return None
-
-
 def check_robot_description(text: str, max_bytes: int = MAX_ROBOT_DESCRIPTION_BYTES) -> None:
     """Refuse a robot_description that is too large, not XML, or reads files outside a package.
 
@@ -379,7 +358,7 @@ def check_robot_description(text: str, max_bytes: int = MAX_ROBOT_DESCRIPTION_BY
     size = len(text.encode('utf-8', errors='surrogatepass'))
     if size > max_bytes:
         raise RobotModelError(
-            f'robot_description of {_size(size)} refused: larger than {_size(max_bytes)}')
+            f'robot_description of {size_text(size)} refused: larger than {size_text(max_bytes)}')
     try:
         root = ElementTree.fromstring(text)
     except ElementTree.ParseError as exc:
@@ -391,7 +370,7 @@ def check_robot_description(text: str, max_bytes: int = MAX_ROBOT_DESCRIPTION_BY
         filename = element.get('filename')
         if filename is None:
             continue
-        reason = _unsafe_resource(filename)
+        reason = unsafe_resource(filename)
         if reason is not None:
             raise RobotModelError(
                 f'robot_description refused: <{element.tag}> filename {filename[:80]!r} '

@@ -186,8 +186,9 @@ def run(argv: Sequence[str] | None = None) -> int:
         config = run_config(values)
         # Refused before the run, not after it.
         SelectionRule(k=args.suggestions, cost_factor=args.suggestion_cost_factor)
-        spec = PostureSpec(config_path=str(Path(args.robot_config).resolve()),
-                           urdf_path=str(Path(args.urdf_path).resolve()) if args.urdf_path
+        # Absolute, not resolved: a refusal names the file as given (and where a link leads).
+        spec = PostureSpec(config_path=str(Path(args.robot_config).absolute()),
+                           urdf_path=str(Path(args.urdf_path).absolute()) if args.urdf_path
                            else None,
                            obstacles=obstacles, settings=settings)
         search = Search()
