@@ -19,7 +19,7 @@ from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.options import BY_NAME
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import GRACE_S, RunConfig, run_search
+from mpm_ros.core.search import RunConfig, run_search
 from mpm_ros.core.strategies import STRATEGIES
 from mpm_ros.tools.cli import run
 
@@ -147,9 +147,11 @@ def test_two_workers_share_an_auto_run_up_to_the_solve_limit(search):
 
 
 def test_budget_posture_limit_and_cancel_end_an_auto_run(search):
-    timed = search.run(SPEC, RunConfig(strategy='auto', budget_s=1.0, seed=2, workers=2))
-    # The workers' solves in flight get GRACE_S to report; the caller's own is cut at once.
-    assert timed.stop_reason == 'budget' and timed.stats.elapsed_s < 1.0 + GRACE_S + 0.4
+    config = RunConfig(strategy='auto', budget_s=1.0, seed=2, workers=2)
+    timed = search.run(SPEC, config)
+    # The solves in flight stop at their next iteration: within the grace, and slack.
+    assert timed.stop_reason == 'budget'
+    assert timed.stats.elapsed_s < config.budget_s + config.grace_s + 0.4
     capped = search.run(SPEC, RunConfig(strategy='auto', budget_s=60.0, max_postures=2,
                                         seed=2))
     assert capped.stop_reason == 'max_postures' and len(capped.minima) == 2

@@ -17,7 +17,7 @@ from mpm_ros.core import qp
 from mpm_ros.core.generic import FunctionSpec
 from mpm_ros.core.problem import PostureSpec
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import GRACE_S, RunConfig, Search, run_search
+from mpm_ros.core.search import RunConfig, Search, run_search
 from mpm_ros.ros.clients import wait_until
 from mpm_ros.tools.soak import children_of
 
@@ -159,13 +159,15 @@ def test_a_killed_worker_neither_hangs_the_run_nor_starves_the_next():
     spec = PostureSpec(str(default_config_path()))
     search = Search()
     try:
-        search.warm(3)
+        # Workers started and the problem built in each: the kill lands inside the budget.
+        search.run(spec, RunConfig(strategy='nominal', budget_s=30.0, workers=3, seed=0,
+                                   max_solves=3))
         victim = search.pool.processes[0]
         threading.Timer(1.0, lambda: os.kill(victim.pid, signal.SIGKILL)).start()
-        start = time.monotonic()
-        result = search.run(spec, RunConfig(strategy='nominal', budget_s=2.5, workers=3, seed=0))
+        config = RunConfig(strategy='nominal', budget_s=2.5, workers=3, seed=0)
+        result = search.run(spec, config)
         # The budget, the grace for solves in flight, and slack: the dead worker holds nothing.
-        assert time.monotonic() - start < 2.5 + GRACE_S + 1.5
+        assert result.stats.elapsed_s < config.budget_s + config.grace_s + 1.0
         assert result.stats.worker_failures == 1
         assert result.stats.local_solves > 0
         # The survivor's results still arrive (no queue shared with the dead worker) ...

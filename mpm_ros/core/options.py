@@ -12,6 +12,8 @@ ROS parameters cannot be None: where the core's default is None the node declare
 rather than retyped: the CLI's worker count (``cli_default``; a terminal run has the machine to
 itself, the node shares it). The CLI checks values through the core's settings (which give the
 reason), not through the node's ranges, which are narrower where a ROS parameter needs a bound.
+Both read the ``unset`` values the same way (:func:`from_parameters`): ``--seed -1`` is a fresh
+seed per run and ``--workers 0`` every core, as on the node.
 """
 
 from __future__ import annotations
@@ -27,12 +29,13 @@ from mpm_ros.core.search import MAX_BUDGET_S, RunConfig
 from mpm_ros.core.selection import DEFAULT_COST_FACTOR, DEFAULT_SUGGESTIONS, MAX_SUGGESTIONS
 from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
 from mpm_ros.core.terms.static_torque import COST_MODES
+from mpm_ros.core.workers import WORKERS_PER_CORE, max_workers
 
 _NOT_GIVEN = object()
-# The node's bounds where ROS parameters need one: budget (s) and worker processes.
+# The node's bounds where ROS parameters need one: budget (s). Its worker range is the core's
+# rule for this machine (:func:`~mpm_ros.core.workers.max_workers`).
 MIN_NODE_BUDGET_S = 0.1
 MAX_NODE_BUDGET_S = min(600.0, MAX_BUDGET_S)
-MAX_NODE_WORKERS = 64
 
 
 @dataclass(frozen=True)
@@ -130,8 +133,10 @@ OPTIONS: tuple[Option, ...] = (
     Option('seed', '--seed', int, _RUN.seed, 'seed of the start sequence', unset=-1,
            unset_means='a fresh one per run', low=-1, high=2 ** 31 - 1),
     # A terminal run has the machine to itself; the node shares it.
-    Option('workers', '--workers', int, _RUN.workers, 'processes solving, the caller included',
-           unset=0, unset_means='every core', low=0, high=MAX_NODE_WORKERS, cli_default=None),
+    Option('workers', '--workers', int, _RUN.workers,
+           f'processes solving, the caller included; at most {WORKERS_PER_CORE} per core '
+           f'({max_workers()} here)', unset=0, unset_means='every core', low=0,
+           high=max_workers(), cli_default=None),
     Option('cost', '--cost', str, _PROBLEM.cost,
            'cost mode; contact: torques with feet wrenches the soles can hold (pushing, centre '
            'of pressure inside, within friction); unconstrained-wrench: least-squares wrenches '

@@ -22,11 +22,11 @@ comes back first) or when the budget cuts the run (the horizon is measured in se
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 import math
-import os
+import numbers
 import pickle
 import threading
 import time
@@ -54,12 +54,31 @@ from mpm_ros.core.strategies import (
     strategy_named,
 )
 from mpm_ros.core.types import FloatArray
-from mpm_ros.core.workers import ProblemCache, ProblemSpec, Task, WorkerPool, start_indices
+from mpm_ros.core.workers import (
+    WORKERS_PER_CORE,
+    Prepare,
+    ProblemCache,
+    ProblemSpec,
+    Task,
+    WorkerPool,
+    max_workers,
+    start_indices,
+    usable_cores,
+)
 
 MAX_BUDGET_S = 3600.0
-# Worker solves in flight when the run ends stop at their next SQP iteration: this long to
-# collect them.
-GRACE_S = 0.5
+# A run ends within its budget plus a grace, the larger of these two: the time for the solves in
+# flight to stop at their next iteration and for the run to wrap up (:attr:`RunConfig.grace_s`).
+GRACE_MIN_S = 0.1
+GRACE_SHARE = 0.05
+# The workers' solves in flight are collected for this share of the grace (later ones are lost);
+# the rest is for this process's own solve in flight to stop.
+COLLECT_SHARE = 0.5
+# A run whose first starts all fail (raise, or end without a usable point) stops after this
+# many: every start failing the same way is a setting or a model that fails them all.
+FAILED_STARTS_TO_STOP = 10
+# Distinct reasons for dropped starts listed in the warnings (the rest are counted).
+FAILURE_REASONS_LISTED = 5
 # Statuses of a local solve that produced no usable point (counted as dropped).
 DROPPED_STATUSES = ('nonfinite', 'qp_failure')
 # Statuses of a solve that stopped short of its first-order test.
@@ -84,8 +103,10 @@ class RunConfig:
             uses the strategy's default (``default_sigma_deg`` of its strategy object; auto:
             each arm its own, 20° for nominal sampling and 5° for Max-σ-Min; a given sigma
             applies to both).
-        seed: seed of the start sequence; None draws one (reported in the result).
-        workers: processes solving (the caller counts as one); None uses every core.
+        seed: seed of the start sequence, a non-negative integer; None draws one (reported in
+            the result).
+        workers: processes solving (the caller counts as one), at most
+            :func:`~mpm_ros.core.workers.max_workers` (2 per core); None uses every core.
         max_solves: stop after this many local solves (None: no cap).
         distinct_threshold: distinctness threshold of :mod:`mpm_ros.core.minima`, radians.
         maximization_share: the maximization gets at most this share of the budget.
@@ -135,8 +156,11 @@ class RunConfig:
             raise ConfigError(f'max_solves must be >= 1, got {self.max_solves}')
         if self.sigma is not None and not (math.isfinite(self.sigma) and 0.0 < self.sigma < 10):
             raise ConfigError(f'sigma must be in (0, 10) rad, got {self.sigma!r}')
-        if self.workers is not None and self.workers < 1:
-            raise ConfigError(f'workers must be >= 1, got {self.workers}')
+        if self.seed is not None and not (_is_integer(self.seed) and self.seed >= 0):
+            raise ConfigError(f'seed must be a non-negative integer (None: a fresh one per run), '
+                              f'got {self.seed!r}')
+        if self.workers is not None:
+            check_workers(self.workers)
         if not 0.0 < self.maximization_share <= 1.0:
             raise ConfigError('maximization_share must be in (0, 1]')
         if not (math.isfinite(self.distinct_threshold) and self.distinct_threshold > 0):
@@ -153,8 +177,33 @@ class RunConfig:
 
     @property
     def effective_workers(self) -> int:
-        """Worker count, None resolved to the machine's cores."""
-        return self.workers if self.workers is not None else max(1, os.cpu_count() or 1)
+        """Worker count, None resolved to the cores this process may use."""
+        return self.workers if self.workers is not None else usable_cores()
+
+    @property
+    def grace_s(self) -> float:
+        """How far past its budget a run may end: the larger of 0.1 s and 5 % of the budget."""
+        return max(GRACE_MIN_S, GRACE_SHARE * self.budget_s)
+
+
+def _is_integer(value: object) -> bool:
+    """An integer (Python's or numpy's), not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def check_workers(workers: int) -> None:
+    """Refuse a worker count below 1 or above what this machine can run.
+
+    Raises:
+        ConfigError: the reason, with the machine's limit.
+
+    """
+    limit = max_workers()
+    if not _is_integer(workers) or workers < 1:
+        raise ConfigError(f'workers must be an integer >= 1, got {workers!r}')
+    if workers > limit:
+        raise ConfigError(f'workers must be at most {limit} on this machine ({WORKERS_PER_CORE} '
+                          f'per core, {usable_cores()} cores), got {workers}')
 
 
 @dataclass(frozen=True)
@@ -170,7 +219,9 @@ class RunStats:
         saddles_escaped: saddles the solves went on downhill from.
         distinct: distinct certified minima.
         isolated: those without a flat direction.
-        elapsed_s, time_to_first_s (first certified minimum): seconds from the call.
+        elapsed_s, time_to_first_s (first certified minimum): seconds from the start of the
+            clock, which is after ``setup_s``; a run ends within ``budget_s`` plus its grace
+            (:attr:`RunConfig.grace_s`), ``elapsed_s`` says by how much it did.
         maximization_s: how long the maximization took (Max-σ-Min: from the call; auto: from
             when its Max-σ-Min arm was first chosen); None when there was none.
         dropped: solves that gave no usable point (non-finite, QP failure, exception).
@@ -178,6 +229,9 @@ class RunStats:
         workers: processes that solved.
         arm_solves: auto only: starts handed out per arm, (name, count) in
             :data:`~mpm_ros.core.allocator.ARMS` order (empty for the other strategies).
+        budget_s: the run's budget.
+        setup_s: before the clock started: the problem built, the worker processes started
+            and each with the problem built (seconds).
 
     """
 
@@ -196,6 +250,8 @@ class RunStats:
     certified: int = 0
     saddles_escaped: int = 0
     arm_solves: tuple[tuple[str, int], ...] = ()
+    budget_s: float = 0.0
+    setup_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -269,9 +325,16 @@ class _Run:
     # auto: each worker's (pid) starts handed out and not yet done, oldest first.
     assigned: dict[int, deque[int]] = field(default_factory=dict)
     returned: set[int] = field(default_factory=set)
+    # Starts that gave a usable point, and the reasons of those that did not (by reason).
+    usable: int = 0
+    failures: Counter[str] = field(default_factory=Counter)
 
     def record(self, solve: LocalSolve) -> None:
         """Count a solve, keep its minimum if it is feasible, tell the callback."""
+        if solve.status in DROPPED_STATUSES:
+            self.failures[f'the local solve ended {solve.status}'] += 1
+        else:
+            self.usable += 1
         certified = self.tally.count(solve)
         is_new = False
         if certified:
@@ -292,7 +355,7 @@ class _Run:
             solve = local_solve(self.problem, solver, starts, index, deadline, t0, should_stop)
         except Exception as exc:  # noqa: BLE001 - a failing start is dropped and counted
             self.tally.dropped += 1
-            self.warnings.append(f'start {index} dropped: {type(exc).__name__}: {exc}')
+            self.failures[f'{type(exc).__name__}: {exc}'] += 1
             self.tally.solves += 1
             if self.on_lost is not None:
                 self.on_lost(index)
@@ -312,6 +375,7 @@ class _Run:
                 self.record(payload)
             elif kind == 'error':
                 self.tally.dropped += 1
+                self.failures[payload] += 1
             elif kind == 'done':
                 indices = self.assigned.get(payload)
                 if indices:
@@ -353,8 +417,28 @@ class _Run:
         self.assigned.setdefault(process.pid, deque()).append(index)
         self.pending.add(process)
 
-    def stop_workers(self) -> None:
-        """Stop the workers' solves and collect those in flight, briefly."""
+    @property
+    def failing(self) -> bool:
+        """No start has given a usable point, and :data:`FAILED_STARTS_TO_STOP` have failed."""
+        return self.usable == 0 and sum(self.failures.values()) >= FAILED_STARTS_TO_STOP
+
+    def failure_warnings(self) -> list[str]:
+        """The dropped starts by reason, the most frequent first (a few reasons, then a count)."""
+        ranked = self.failures.most_common()
+        lines = [f'{count} start{"s" if count > 1 else ""} dropped: {reason}'
+                 for reason, count in ranked[:FAILURE_REASONS_LISTED]]
+        if len(ranked) > FAILURE_REASONS_LISTED:
+            others = sum(count for _, count in ranked[FAILURE_REASONS_LISTED:])
+            lines.append(f'{others} more starts dropped for {len(ranked) - FAILURE_REASONS_LISTED}'
+                         ' other reasons')
+        if self.failing:
+            reason = ranked[0][0]
+            lines.insert(0, f'stopped: the first {sum(self.failures.values())} starts all failed '
+                         f'and none gave a usable point (the most frequent reason: {reason})')
+        return lines
+
+    def stop_workers(self, until: float) -> None:
+        """Stop the workers' solves and collect those in flight until ``until`` (monotonic)."""
         if self.pool is None:
             return
         self.pool.stop.set()
@@ -367,16 +451,18 @@ class _Run:
                 if not indices:
                     self.pending.difference_update(
                         [p for p in self.pending if p.pid == pid])
-        grace_end = time.monotonic() + GRACE_S
-        while self.pending and time.monotonic() < grace_end:
-            self.drain(0.02)
+        self.drain(0.0)
+        while self.pending and time.monotonic() < until:
+            self.drain(min(0.01, max(0.0, until - time.monotonic())))
         self.tally.worker_failures += sum(1 for p in self.pending if not p.is_alive())
 
     def end_reason(self, deadline: float, max_postures: int | None,
                    should_stop: Callable[[], bool]) -> str | None:
-        """Why the run must end now (``cancelled``, ``budget``, ``max_postures``), or None."""
+        """Why the run must end now (``cancelled``, ``failed``, ``budget``, ``max_postures``)."""
         if should_stop():
             return 'cancelled'
+        if self.failing:
+            return 'failed'
         if time.monotonic() >= deadline:
             return 'budget'
         if max_postures is not None and len(self.minima) >= max_postures:
@@ -411,7 +497,15 @@ class Search:
         return self._pool
 
     def warm(self, workers: int) -> None:
-        """Start the worker processes a run with ``workers`` will use (the caller is one)."""
+        """Start the worker processes a run with ``workers`` will use (the caller is one).
+
+        They start in the background; a run waits for them before its clock starts.
+
+        Raises:
+            ConfigError: more workers than this machine can run (:func:`check_workers`).
+
+        """
+        check_workers(workers)
         if workers > 1:
             self.pool.ensure(workers - 1)
 
@@ -438,13 +532,18 @@ class Search:
                 cost, whether this solve found a new distinct minimum).
             cancel: set it to end the run early; the run returns what it found.
 
+        The clock starts once the problem is built and every worker process has started and
+        built it too (``stats.setup_s``); the run then ends within ``config.budget_s`` plus
+        ``config.grace_s``.
+
         Raises:
             MpmError: when the spec cannot be built (bad URDF, nominal in collision, ...).
 
         """
-        t0 = time.monotonic()
-        deadline = t0 + config.budget_s
+        began = time.monotonic()
         problem, solver = self.problem(spec, config.local_solver, config.sqp)
+        _, centre_solver = self.problem(spec, config.centre_solver or config.local_solver,
+                                        config.sqp)
         origin = problem.with_joints(dict(config.explore_from)) if config.explore_from else \
             problem.nominal_x
         seed = config.seed if config.seed is not None else \
@@ -464,9 +563,13 @@ class Search:
             run.pool = self.pool
             run.pool.ensure(workers - 1)
             run.request_id = run.pool.new_request()
-
-        _, centre_solver = self.problem(spec, config.centre_solver or config.local_solver,
-                                        config.sqp)
+            errors = run.pool.prepare(Prepare(run.request_id, spec, config.sqp,
+                                              config.local_solver), workers - 1,
+                                      should_stop=should_stop)
+            run.warnings.extend(f'a worker cannot build the problem: {error}'
+                                for error in sorted(set(errors)))
+        t0 = time.monotonic()
+        deadline = t0 + config.budget_s
         arm_solves: tuple[tuple[str, int], ...] = ()
         if config.strategy == AUTO:
             auto = _Auto(run, spec, problem, centre_solver, config, origin, seed, t0, deadline,
@@ -491,7 +594,8 @@ class Search:
                 run.pending = set(run.pool.submit(task, workers - 1))
             stop_reason = run.solve_interleaved(solver, starts, workers, config, deadline, t0,
                                                 should_stop)
-        run.stop_workers()
+        run.stop_workers(min(time.monotonic(), deadline) + COLLECT_SHARE * config.grace_s)
+        run.warnings.extend(run.failure_warnings())
         if maximum_certificate is not None and not maximum_certificate.certified:
             run.warnings.append(f'the local maximum is not certified: '
                                 f'{maximum_certificate.reason}')
@@ -504,7 +608,7 @@ class Search:
             maximization_s=maximization_s, dropped=tally.dropped,
             worker_failures=tally.worker_failures, workers=workers, stalled=tally.stalled,
             certified=tally.certified, saddles_escaped=tally.saddles_escaped,
-            arm_solves=arm_solves)
+            arm_solves=arm_solves, budget_s=config.budget_s, setup_s=t0 - began)
         return RunResult(strategy=config.strategy, seed=seed, sigma=config.effective_sigma,
                          minima=minima,
                          nominal_x=problem.nominal_x, local_maximum=local_maximum, stats=stats,
@@ -667,5 +771,5 @@ def run_search(spec: ProblemSpec, config: RunConfig, on_solve: ProgressCallback 
         search.close()
 
 
-__all__ = ['MAX_BUDGET_S', 'ProgressCallback', 'RunConfig', 'RunResult', 'RunStats', 'Search',
-           'Tally', 'run_search']
+__all__ = ['GRACE_MIN_S', 'GRACE_SHARE', 'MAX_BUDGET_S', 'ProgressCallback', 'RunConfig',
+           'RunResult', 'RunStats', 'Search', 'Tally', 'check_workers', 'run_search']

@@ -7,14 +7,22 @@ lock is shared that a killed worker could leave held; each worker reports throug
 for the same reason. The GIL would serialize threads, hence processes.
 
 Messages from a worker are ``(request_id, kind, payload)``: ``('solve', LocalSolve)``,
-``('error', text)`` for a start that raised, and ``('done', pid)`` once its indices are spent.
-The paper's strategies send each worker one task for the whole run; ``auto`` sends tasks of one
-start each (:meth:`WorkerPool.assign`), since it chooses every start's strategy as it goes.
+``('error', text)`` for a start that raised, ``('done', pid)`` once its indices are spent, and
+``('ready', (pid, None or the error text))`` answering a :class:`Prepare`. The paper's strategies
+send each worker one task for the whole run; ``auto`` sends tasks of one start each
+(:meth:`WorkerPool.assign`), since it chooses every start's strategy as it goes.
+
+Before a run's clock starts, :meth:`WorkerPool.prepare` has every worker started and its problem
+built (:class:`Prepare`), so a budget is spent solving: a spawned interpreter takes about a
+second to import the engine, longer than many budgets. How many workers a machine can run is
+:func:`max_workers`: :data:`WORKERS_PER_CORE` per core this process may use; beyond that they
+only take turns on the cores (measured: 32 workers on 2 cores, a 0.5 s budget ran 3.2 s and
+solved nothing).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 import multiprocessing as mp
 import os
@@ -29,6 +37,23 @@ from mpm_ros.core.strategies import LocalSolver, Starts, local_solve, local_solv
 
 PARENT_POLL_S = 0.5
 CACHED_PROBLEMS = 4
+WORKERS_PER_CORE = 2
+# How long a run waits for its workers to start and build the problem before its clock starts
+# without the late ones (they then find their tasks' deadlines passed); a cancel ends it sooner.
+PREPARE_TIMEOUT_S = 60.0
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask, else the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # no sched_getaffinity on this platform
+        return max(1, os.cpu_count() or 1)
+
+
+def max_workers() -> int:
+    """The most worker processes a run may ask for on this machine (the caller counted)."""
+    return WORKERS_PER_CORE * usable_cores()
 
 
 class ProblemSpec(Protocol):
@@ -96,6 +121,16 @@ class Task:
         return start_indices(self.slot, self.stride, self.max_solves)
 
 
+@dataclass(frozen=True)
+class Prepare:
+    """Build (and cache) the problem of ``spec`` and its solver, then answer ``ready``."""
+
+    request_id: int
+    spec: Any
+    sqp: SqpSettings
+    local_solver: str = 'sqp'
+
+
 def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
     """Worker process loop: build (and cache) the problem, claim starts, report solves.
 
@@ -128,6 +163,14 @@ def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
             continue
         if task is None or orphaned():
             return
+        if isinstance(task, Prepare):
+            error = None
+            try:
+                cache.get(task.spec, task.local_solver, task.sqp)
+            except Exception as exc:  # noqa: BLE001 - reported; its starts will report it too
+                error = f'{type(exc).__name__}: {exc}'
+            results.put((task.request_id, 'ready', (os.getpid(), error)))
+            continue
         try:
             problem, solver = cache.get(task.spec, task.local_solver, task.sqp)
             for index in task.indices():
@@ -191,6 +234,30 @@ class WorkerPool:
         self._next_request += 1
         self.stop.clear()
         return self._next_request
+
+    def prepare(self, task: Prepare, count: int, timeout_s: float = PREPARE_TIMEOUT_S,
+                should_stop: Callable[[], bool] | None = None) -> list[str]:
+        """Have the first ``count`` workers build the problem of ``task``; wait for them.
+
+        Returns when each has answered or died, after ``timeout_s``, or when
+        ``should_stop()``: the errors of the workers that could not build it (messages of other
+        requests are dropped).
+        """
+        used = self._workers[:count]
+        for worker in used:
+            worker.tasks.put(task)
+        waiting = {w.process.pid for w in used}
+        errors: list[str] = []
+        end = time.monotonic() + timeout_s
+        while waiting and time.monotonic() < end and not (should_stop and should_stop()):
+            for rid, kind, payload in self.poll(0.01):
+                if rid == task.request_id and kind == 'ready':
+                    pid, error = payload
+                    waiting.discard(pid)
+                    if error is not None:
+                        errors.append(error)
+            waiting -= {w.process.pid for w in used if not w.process.is_alive()}
+        return errors
 
     def submit(self, task: Task, count: int) -> list[Any]:
         """Send the task to ``count`` workers as slots 1..count; returns those processes."""
@@ -268,4 +335,5 @@ class WorkerPool:
         self._workers = []
 
 
-__all__ = ['ProblemCache', 'ProblemSpec', 'Task', 'WorkerPool', 'start_indices']
+__all__ = ['PREPARE_TIMEOUT_S', 'WORKERS_PER_CORE', 'Prepare', 'ProblemCache', 'ProblemSpec',
+           'Task', 'WorkerPool', 'max_workers', 'start_indices', 'usable_cores']

@@ -19,7 +19,7 @@ from typing import TextIO
 from mpm_ros.core.errors import MpmError
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import parse_obstacle
-from mpm_ros.core.options import OPTIONS, Option, problem_settings, run_config
+from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_settings, run_config
 from mpm_ros.core.problem import PostureProblem, PostureSpec
 from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
@@ -181,7 +181,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     try:
         obstacles = tuple(parse_obstacle(text, name=f'{text.partition(":")[0]}{i}')
                           for i, text in enumerate(args.obstacle))
-        values = vars(args)
+        values = from_parameters(vars(args))  # --seed -1, --workers 0, ...: as on the node
         settings = problem_settings(values)
         config = run_config(values)
         # Refused before the run, not after it.
@@ -201,6 +201,9 @@ def run(argv: Sequence[str] | None = None) -> int:
             search.close()
         suggestions = suggest(args, problem, result)
         print(format_table(problem, result, args.top, suggestions))
+        if result.stop_reason == 'failed':
+            logging.warning(next((w for w in result.warnings if w.startswith('stopped:')),
+                                 'every start failed'))
         if args.json:
             Path(args.json).write_text(json.dumps(
                 result_json(args, problem, result, suggestions), indent=1))
