@@ -5,7 +5,9 @@ from pathlib import Path
 import shutil
 import subprocess
 import sys
+import threading
 
+from hostile_files import CASES, hostile_files
 import pytest
 
 from mpm_ros.core.robot import default_config_path, urdf_dir
@@ -103,6 +105,28 @@ def test_bad_input_is_one_clear_line_and_nonzero_exit(robot_copy, capsys, args_o
     assert code == 2
     assert message in err
     assert 'Traceback' not in err
+
+
+@pytest.fixture(scope='module')
+def hostile(tmp_path_factory):
+    return hostile_files(tmp_path_factory.mktemp('hostile'))
+
+
+@pytest.mark.parametrize('option, key, reason', CASES)
+def test_files_that_cannot_be_read_safely_are_refused_in_one_line(hostile, capsys, option, key,
+                                                                  reason):
+    flag = {'robot_config': '--config', 'urdf_path': '--urdf'}[option]
+    codes = []
+    # In a thread: a reader that blocked (a FIFO) or never ended (/dev/zero) fails the test.
+    call = threading.Thread(target=lambda: codes.append(
+        run([flag, hostile[key], '--budget', '1', '--workers', '1', '--quiet'])), daemon=True)
+    call.start()
+    call.join(timeout=30.0)
+    assert codes == [2], 'no answer in 30 s' if not codes else codes
+    captured = capsys.readouterr()
+    assert captured.out == ''
+    [line] = captured.err.splitlines()
+    assert line.startswith('mpm-suggest: error: ') and reason in line, line
 
 
 def test_help_lists_every_option(capsys):

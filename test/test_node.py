@@ -11,6 +11,7 @@ import math
 import time
 
 from geometry_msgs.msg import PoseArray
+from hostile_files import CASES, hostile_files, mesh_urdf, slow_urdf
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from node_harness import (
@@ -35,7 +36,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import RunConfig
-from mpm_ros.ros.node import PostureSuggester
+from mpm_ros.core.workers import max_workers
+from mpm_ros.ros.node import LOAD_TIMEOUT_S, PostureSuggester
 
 # 2 s, not 1: twice today a 1-s request found nothing (0 local solves in 1.45 s) after a
 # stall not reproduced since (see the stop's note); the tests are about the node, not that.
@@ -406,6 +408,7 @@ def test_obstacle_in_the_nominal_posture_is_named_then_deleted(ros):
     ('strategy', 'greedy', "unknown strategy 'greedy'; valid: mpm, nominal, uniform, auto"),
     ('cost', 'energy', "unknown cost 'energy'"),
     ('workers', -1, 'out of range'),
+    ('workers', 999, f'out of range. Min: 0, Max: {max_workers()}'),
     ('seed', -2, 'out of range'),
     ('sigma_deg', 120.0, 'out of range'),
     ('collision_margin', 0.9, 'out of range'),
@@ -421,6 +424,83 @@ def test_bad_parameter_values_are_refused_with_a_reason(ros, name, value, reason
     assert not result.successful
     assert reason in result.reason, result.reason
     assert ros.client.get_parameter(name) == before
+
+
+@pytest.fixture(scope='module')
+def hostile(tmp_path_factory):
+    return hostile_files(tmp_path_factory.mktemp('hostile'))
+
+
+@pytest.mark.parametrize('name, key, reason', CASES)
+def test_files_that_cannot_be_read_safely_are_refused_at_once(ros, hostile, name, key, reason):
+    robot = ros.node.robot()
+    before = ros.client.get_parameter(name)
+    started = time.monotonic()
+    [result] = ros.client.set_parameters(**{name: hostile[key]})
+    took = time.monotonic() - started
+    assert not result.successful
+    assert reason in result.reason and '\n' not in result.reason, result.reason
+    assert ros.node.robot() is robot and ros.client.get_parameter(name) == before
+    # Refused by the file's kind and size before a byte is read (milliseconds here); reading
+    # /dev/zero used to grow the node by 1 GB a second until it was killed.
+    assert took < 5.0, took
+
+
+def test_a_robot_with_a_readable_mesh_is_loaded_and_the_old_one_comes_back(ros, tmp_path):
+    (tmp_path / 'cube.obj').write_text('v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\n'
+                                       'f 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n')
+    urdf = mesh_urdf(tmp_path / 'with_mesh.urdf', 'cube.obj')
+    robot = ros.node.robot()
+    try:
+        [result] = ros.client.set_parameters(urdf_path=str(urdf))
+        assert result.successful, result.reason
+        changed = ros.node.robot()
+        assert changed is not robot and changed.joint_names == robot.joint_names
+        assert changed.visual_model.ngeoms == robot.visual_model.ngeoms + 1
+    finally:
+        [result] = ros.client.set_parameters(urdf_path='')
+    assert result.successful, result.reason
+
+
+def _start_slow_load(ros, tmp_path):
+    """Set urdf_path to a URDF pinocchio takes minutes over; the future of set_parameters."""
+    slow = slow_urdf(tmp_path / 'slow.urdf')
+    future = ros.client.parameters.set_parameters([Parameter('urdf_path', value=str(slow))])
+    wait_until(lambda: ros.node.loading_robot() is not None, 10.0, 'the robot load to start')
+    return future
+
+
+def test_the_node_serves_during_a_robot_load_and_cancel_stops_it(ros, tmp_path):
+    robot = ros.node.robot()
+    [ok] = ros.client.set_parameters(time_budget=0.5)
+    assert ok.successful
+    future = _start_slow_load(ros, tmp_path)
+    # A request is answered meanwhile, with the robot in use, and says what is loading.
+    response, doc = ros.client.suggest()
+    assert served(response, doc), doc
+    assert 'slow.urdf' in doc['loading_robot'] and 'previous robot' in doc['loading_robot']
+    assert not future.done()
+    started = time.monotonic()
+    cancel = ros.client.call('cancel')
+    [result] = wait_future(future, 10.0, 'the answer of set_parameters').results
+    took = time.monotonic() - started
+    assert cancel.success and 'the robot load is stopped' in cancel.message, cancel.message
+    assert not result.successful and 'was cancelled' in result.reason, result.reason
+    assert ros.node.robot() is robot and ros.node.loading_robot() is None
+    assert ros.client.get_parameter('urdf_path').string_value == ''
+    print(f'robot load cancelled: set_parameters answered {took:.2f} s after ~/cancel')
+    assert took < 5.0, took  # the poll is 20 ms; the load alone would take minutes
+
+
+def test_a_robot_load_that_takes_too_long_is_refused(ros, tmp_path):
+    robot = ros.node.robot()
+    future = _start_slow_load(ros, tmp_path)
+    [result] = wait_future(future, LOAD_TIMEOUT_S + 20.0, 'the answer of set_parameters').results
+    assert not result.successful
+    assert f'took longer than {LOAD_TIMEOUT_S:g} s' in result.reason, result.reason
+    assert ros.node.robot() is robot
+    response, doc = ros.client.suggest()
+    assert served(response, doc) and 'loading_robot' not in doc, doc
 
 
 def test_parameter_changes_take_effect(ros):

@@ -10,6 +10,7 @@ import subprocess
 import threading
 import time
 
+from hostile_files import CASES, hostile_files, slow_urdf
 from node_harness import (
     LONG_BUDGET_S,
     Client,
@@ -22,13 +23,14 @@ from node_harness import (
 import pytest
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mpm_ros.core.search import GRACE_S
-from mpm_ros.tools.soak import children_of
+from mpm_ros.core.search import RunConfig
+from mpm_ros.tools.soak import children_of, resources
 
 STARTUP_TIMEOUT_S = 30.0
 BUDGET_S = 1.5  # the module node's
@@ -231,7 +233,7 @@ def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
         assert doc['worker_failures'] == 1 and doc['postures'] >= 1, doc
         # The dead worker does not hold the run past its deadline (and the grace for solves in
         # flight): generous slack for problem building and DDS on a shared machine.
-        assert took < budget + GRACE_S + 2.0, took
+        assert took < budget + RunConfig(budget_s=budget).grace_s + 2.0, took
         assert client.set_parameters(max_postures=2)[0].successful  # postures, soon
         response, doc = client.suggest()
         assert response.success and doc['worker_failures'] == 0 and doc['workers'] == 2, doc
@@ -288,3 +290,58 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
             node_process.executor.remove_node(n)
             n.destroy_node()
         assert node_process.client.set_parameters(time_budget=BUDGET_S)[0].successful
+
+
+def descendants(pid: int) -> list[int]:
+    """Every live process below ``pid``."""
+    found = children_of(pid)
+    for child in list(found):
+        found += descendants(child)
+    return found
+
+
+def test_hostile_files_cost_no_memory_and_sigterm_ends_a_robot_load(tmp_path):
+    files = hostile_files(tmp_path)
+    node = NodeProcess('files', workers=1, time_budget=0.5)
+    try:
+        client, pid = node.client, node.process.pid
+        assert served(*client.suggest())
+        before = resources(pid)
+        rows = []
+        for name, key, reason in CASES:
+            started = time.monotonic()
+            [result] = client.set_parameters(**{name: files[key]})
+            took = time.monotonic() - started
+            assert not result.successful and reason in result.reason, result.reason
+            rows.append(f'{name}:={key}: refused in {took * 1000:.0f} ms, node peak RSS '
+                        f'{resources(pid).peak_rss_mb:.1f} MB: {result.reason}')
+        after = resources(pid)
+        assert served(*client.suggest())
+        print(f'\nbefore: RSS {before.rss_mb:.1f} MB, peak {before.peak_rss_mb:.1f} MB')
+        print('\n'.join(rows))
+        print(f'after: RSS {after.rss_mb:.1f} MB, peak {after.peak_rss_mb:.1f} MB')
+        # Reading /dev/zero used to take 16 GB in 15 s.
+        assert after.peak_rss_mb - before.peak_rss_mb < 50.0
+
+        # A load pinocchio would take minutes over, in its child process: SIGTERM ends it.
+        slow = slow_urdf(tmp_path / 'slow.urdf')
+        future = client.parameters.set_parameters([Parameter('urdf_path', value=str(slow))])
+        wait_until(lambda: any(children_of(c) for c in children_of(pid)), 20.0,
+                   'the child process of the robot load')
+        spawned = descendants(pid)
+        started = time.monotonic()
+        node.process.send_signal(signal.SIGTERM)
+        try:
+            status = node.process.wait(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            raise AssertionError('no exit after SIGTERM:\n' + node.node.log()) from None
+        took = time.monotonic() - started
+        assert status == 0, node.node.log()
+        wait_until(lambda: not any(alive(p) for p in spawned), 10.0,
+                   'the load, the fork server and the tracker to exit')
+        assert not future.done() or not future.result().results[0].successful
+        print(f'SIGTERM during a robot load: node exited {took:.2f} s after the signal, '
+              f'{len(spawned)} processes below it gone')
+        assert took < 5.0, took  # the load itself would take minutes
+    finally:
+        node.close()

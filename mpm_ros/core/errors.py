@@ -24,6 +24,14 @@ class InvalidInputError(MpmError):
     """A posture, obstacle or function given to the core is malformed (NaN, wrong size, ...)."""
 
 
+class CancelledError(MpmError):
+    """Work was stopped before it ended (a cancel, or the node shutting down)."""
+
+
+class TimeLimitError(MpmError):
+    """Work took longer than it may and was stopped."""
+
+
 class InfeasibleNominalError(MpmError):
     """The nominal posture cannot seed the problem (feet off the ground, in collision, ...)."""
 

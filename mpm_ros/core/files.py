@@ -78,9 +78,10 @@ def _check_status(what: str, path: Path, resolved: Path, status: os.stat_result,
         raise _refusal(what, path, resolved,
                        f'{_file_type(status.st_mode)}; only regular files are read')
     if status.st_size > max_bytes:
-        raise _refusal(what, path, resolved,
-                       f'{size_text(status.st_size)}, larger than the {size_text(max_bytes)} '
-                       f'limit of a {what}')
+        size, limit = size_text(status.st_size), size_text(max_bytes)
+        if size == limit:  # just over: the rounded sizes would read the same
+            size, limit = f'{status.st_size} bytes', f'{max_bytes}-byte ({limit})'
+        raise _refusal(what, path, resolved, f'{size}, larger than the {limit} limit of a {what}')
 
 
 def checked_file(path: str | os.PathLike[str], what: str, max_bytes: int) -> tuple[Path, int]:

@@ -285,6 +285,23 @@ def _convexify_meshes(geom_model: pin.GeometryModel) -> int:
     return converted
 
 
+def checked_urdf(config: RobotConfig, urdf_xml: str | None = None) -> str:
+    """The URDF to hand pinocchio: read under the files' rules, checked, meshes checked.
+
+    ``urdf_xml`` (e.g. a robot_description) replaces the file ``config.urdf_path``; its meshes
+    are looked for beside that file all the same.
+
+    Raises:
+        RobotModelError: the URDF or a mesh is refused (the message names it and the rule).
+
+    """
+    where = '<robot_description>' if urdf_xml is not None else str(config.urdf_path)
+    if urdf_xml is None:
+        urdf_xml = read_user_text(config.urdf_path, 'URDF', MAX_URDF_BYTES)
+    root = _check_urdf_xml(urdf_xml, where)
+    return _with_checked_meshes(root, urdf_xml, [str(config.urdf_path.parent)], where)
+
+
 class RobotModel:
     """A floating-base robot: pinocchio model, collision geometry, actuated joints, feet.
 
@@ -301,11 +318,8 @@ class RobotModel:
         """
         self.config = config
         where = '<robot_description>' if urdf_xml is not None else str(config.urdf_path)
-        if urdf_xml is None:
-            urdf_xml = read_user_text(config.urdf_path, 'URDF', MAX_URDF_BYTES)
-        root = _check_urdf_xml(urdf_xml, where)
+        urdf_xml = checked_urdf(config, urdf_xml)
         package_dirs = [str(config.urdf_path.parent)]
-        urdf_xml = _with_checked_meshes(root, urdf_xml, package_dirs, where)
         try:
             self.model = pin.buildModelFromXML(urdf_xml, pin.JointModelFreeFlyer())
             self.collision_model = pin.buildGeomFromUrdfString(
@@ -380,3 +394,19 @@ class RobotModel:
         q[BASE_NQ:] = np.clip(joints, self.lower, self.upper)
         return q
 
+
+
+def check_robot(config_path: str, urdf_path: str | None = None,
+                urdf_xml: str | None = None) -> str:
+    """Load a robot and its nominal posture to check them; says which robot it is.
+
+    What :func:`~mpm_ros.core.isolation.call_in_child` runs before a node loads a robot itself
+    (a model cannot be sent between processes; the verdict can).
+
+    Raises:
+        RobotModelError: the robot cannot be used (the reason).
+
+    """
+    robot = RobotModel(load_robot_config(config_path, urdf_override=urdf_path), urdf_xml=urdf_xml)
+    robot.nominal_configuration()
+    return f'{robot.config.name}, {len(robot.joint_names)} joints'

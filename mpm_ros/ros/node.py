@@ -14,7 +14,10 @@ request's summary; the progress of the running one), ``~/posture_markers``
 
 The node is thin: message validation lives in :mod:`mpm_ros.ros.conversions`, the search in
 :mod:`mpm_ros.core.search`. Subscriptions are raw so that oversized messages are refused before
-rclpy turns them into Python objects.
+rclpy turns them into Python objects. Files named by parameters are read under the rules of
+:mod:`mpm_ros.core.files`; a robot changed while the node runs (``robot_config``, ``urdf_path``,
+``robot_description``) is loaded first in a child process (:mod:`mpm_ros.core.isolation`) that
+``~/cancel``, a shutdown or :data:`LOAD_TIMEOUT_S` stops, and only then in the node.
 """
 
 from __future__ import annotations
@@ -51,13 +54,14 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from mpm_ros.core.errors import InvalidInputError, MpmError
+from mpm_ros.core.errors import CancelledError, InvalidInputError, MpmError
+from mpm_ros.core.isolation import call_in_child, start_child_server
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_settings, run_config
 from mpm_ros.core.posture import Posture
 from mpm_ros.core.problem import PostureProblem, PostureSpec
-from mpm_ros.core.robot import RobotModel, load_robot_config
+from mpm_ros.core.robot import RobotModel, check_robot, checked_urdf, load_robot_config
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.selection import (
     SelectionRule,
@@ -92,7 +96,13 @@ from mpm_ros.ros.sigint import take_sigint
 
 NODE_NAME = 'posture_suggester'
 MODULE = 'mpm_ros.ros.node'  # how the SIGINT set-up re-executes it: python -m MODULE
-EXECUTOR_THREADS = 4  # a running request, a busy answer, the subscriptions, cancel
+# A running request, a busy answer, the subscriptions, cancel, a parameter change and a
+# robot_description, each of the last two possibly waiting for a robot load.
+EXECUTOR_THREADS = 6
+# A robot whose load takes longer (in the child process) is refused: the node loads an accepted
+# robot itself afterwards, and pinocchio holds the interpreter while it does (real robots load
+# in 0.03–0.2 s here; a URDF of 1000 links took 2.4 s, one of 3000 links 49 s).
+LOAD_TIMEOUT_S = 5.0
 MAX_STRING_PARAMETER = 4096
 INPUT_WARNINGS_KEPT = 20
 # Anytime republishing recomputes the whole message; at most this often keeps a long request
@@ -254,6 +264,8 @@ class PostureSuggester(Node):
         self._run_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._cancel: threading.Event | None = None
+        # Robot loads in progress: each one's cancel event and what it loads.
+        self._loads: dict[threading.Event, str] = {}
         self._closing = False
         self._nominal: dict[str, float] = {}
         self._obstacles: dict[ObstacleKey, Obstacle] = {}
@@ -273,7 +285,10 @@ class PostureSuggester(Node):
                                      for name, p in PARAMETERS.items()])
         self._declaring = False
         if not self._values['use_robot_description']:
-            self._robot = self._load_robot(self._values)
+            # The operator's start-up parameters: loaded here, the files' rules checked.
+            self._robot = self._load_robot(self._values, isolated=False)
+        # The process later robot loads fork from (it imports the engine once, now).
+        start_child_server()
 
         workers = run_config(from_parameters(self._values)).effective_workers
         # Spawn now, so the first request does not pay for interpreter start-ups.
@@ -358,15 +373,53 @@ class PostureSuggester(Node):
         """Return the robot model in use (None while waiting for robot_description)."""
         return self._robot
 
+    def loading_robot(self) -> str | None:
+        """What robot is being loaded (checked in a child process), or None."""
+        with self._state_lock:
+            return '; '.join(self._loads.values()) or None
+
     # -- parameters -----------------------------------------------------------------------
 
-    def _load_robot(self, values: dict[str, Any], urdf_xml: str | None = None) -> RobotModel:
+    def _load_robot(self, values: dict[str, Any], urdf_xml: str | None = None,
+                    isolated: bool = True) -> RobotModel:
+        """The robot of ``values`` (and ``urdf_xml``), loaded; with ``isolated``, checked first.
+
+        The files' rules are checked at once here (:func:`~mpm_ros.core.robot.checked_urdf`:
+        nothing that could block or grow is read; the meshes are checked, not loaded), then the
+        load itself runs in a child process, which ``~/cancel``, :meth:`close` or
+        :data:`LOAD_TIMEOUT_S` kills; only a robot that loaded there is loaded in the node.
+
+        Raises:
+            MpmError: the robot cannot be used, or its load was stopped (the reason).
+
+        """
         options = from_parameters(values)
         spec = PostureSpec(config_path=options['robot_config'], urdf_path=options['urdf_path'],
                            urdf_xml=urdf_xml)
+        if isolated:
+            config = load_robot_config(spec.config_path, urdf_override=spec.urdf_path)
+            checked_urdf(config, urdf_xml)
+            self._check_in_child(spec, 'robot_description' if urdf_xml is not None else
+                                 f'URDF {config.urdf_path} of robot config {spec.config_path}')
         robot = spec.robot()
         robot.nominal_configuration()  # the config's nominal names joints of this URDF
         return robot
+
+    def _check_in_child(self, spec: PostureSpec, what: str) -> None:
+        """Load the robot of ``spec`` in a child process (:meth:`_load_robot`), as a check."""
+        cancel = threading.Event()
+        with self._state_lock:
+            if self._closing:
+                raise CancelledError('the node is shutting down')
+            self._loads[cancel] = what
+        try:
+            verdict = call_in_child(check_robot, (spec.config_path, spec.urdf_path,
+                                                  spec.urdf_xml),
+                                    f'loading the {what}', LOAD_TIMEOUT_S, cancel)
+        finally:
+            with self._state_lock:
+                del self._loads[cancel]
+        self.get_logger().info(f'robot checked in a child process: {verdict}')
 
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         try:
@@ -584,6 +637,9 @@ class PostureSuggester(Node):
             self._cancel = None
             self.requests_served += 1
             self._run_lock.release()
+        loading = self.loading_robot()
+        if loading is not None:
+            document['loading_robot'] = f'{loading} (this request used the previous robot)'
         response.success = ok
         try:
             response.message = to_json(document)
@@ -694,20 +750,30 @@ class PostureSuggester(Node):
     def _on_cancel(self, request: Trigger.Request,
                    response: Trigger.Response) -> Trigger.Response:
         cancel = self._cancel
-        if cancel is None:
-            response.success = False
-            response.message = 'no request is running'
-        else:
+        with self._state_lock:
+            loads = list(self._loads)
+        stopping = []
+        if cancel is not None:
             cancel.set()
-            response.success = True
-            response.message = 'cancelling: the running request returns what it has found'
+            stopping.append('the running request returns what it has found')
+        for load in loads:
+            load.set()
+        if loads:
+            stopping.append('the robot load is stopped (the robot in use stays)')
+        response.success = bool(stopping)
+        response.message = f'cancelling: {"; ".join(stopping)}' if stopping else \
+            'no request is running and no robot is loading'
         return response
 
     # -- shutdown -------------------------------------------------------------------------
 
     def close(self, timeout: float = SHUTDOWN_WAIT_S) -> None:
         """Cancel a running request, wait for it briefly, stop the worker processes."""
-        self._closing = True
+        with self._state_lock:
+            self._closing = True
+            loads = list(self._loads)
+        for load in loads:
+            load.set()
         cancel = self._cancel
         if cancel is not None:
             cancel.set()
