@@ -1,5 +1,6 @@
 """A reduced soak (``mpm_ros.tools.soak``): many short requests against a node in its process."""
 
+from mpm_ros.ros.node import EXECUTOR_THREADS
 from mpm_ros.tools.soak import soak
 
 REQUESTS = 40
@@ -21,8 +22,9 @@ def test_forty_short_requests_all_answered_without_growth():
     # threads): growth counts from there.
     assert end.rss_mb - warm.rss_mb < RSS_GROWTH_MB
     assert end.fds - warm.fds <= 2
-    assert end.threads - warm.threads <= 2
-    # The executor's thread pool grows lazily, to 4 threads at most.
-    assert end.threads - start.threads <= 4
+    # The executor's thread pool grows lazily, to EXECUTOR_THREADS threads at most (the first
+    # request has started two of them).
+    assert end.threads - warm.threads <= EXECUTOR_THREADS - 2
+    assert end.threads - start.threads <= EXECUTOR_THREADS
     assert end.children == start.children
     assert report.exit_status == 0 and report.children_left == 0

@@ -717,6 +717,7 @@ def run_summary(result: RunResult, postures: Sequence[Posture], nominal: Posture
         'budget_s': budget_s,
         'stop_reason': result.stop_reason,
         'elapsed_s': _rounded(stats.elapsed_s),
+        'setup_s': _rounded(stats.setup_s),
         'time_to_first_s': _rounded(stats.time_to_first_s),
         'maximization_s': _rounded(stats.maximization_s),
         'local_solves': stats.local_solves,

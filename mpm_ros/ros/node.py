@@ -768,7 +768,7 @@ class PostureSuggester(Node):
     # -- shutdown -------------------------------------------------------------------------
 
     def close(self, timeout: float = SHUTDOWN_WAIT_S) -> None:
-        """Cancel a running request, wait for it briefly, stop the worker processes."""
+        """Cancel a running request and robot loads, wait briefly, stop the worker processes."""
         with self._state_lock:
             self._closing = True
             loads = list(self._loads)

@@ -40,7 +40,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from mpm_ros.core.errors import MpmError
-from mpm_ros.core.robot import default_config_path, load_robot_config
+from mpm_ros.core.robot import checked_urdf, default_config_path, load_robot_config
 
 try:  # viser and yourdfpy are the [operator] extra: main() says so when they are missing
     from mpm_ros.ros.operator_page import (
@@ -153,6 +153,8 @@ class PostureOperator(Node):
         urdf_override = str(self.get_parameter('urdf_path').value) or None
         config = load_robot_config(str(self.get_parameter('robot_config').value),
                                    urdf_override=urdf_override)
+        # yourdfpy reads the URDF and its meshes itself: only once the files' rules passed.
+        checked_urdf(config)
 
         self._lock = threading.Lock()
         self._summaries: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
