@@ -49,6 +49,26 @@ def start_child_server() -> None:
     forkserver.ensure_running()
 
 
+def stop_child_server() -> None:
+    """Stop the fork server at once (its children die with it); a later call starts a new one.
+
+    Left alone it exits when its parent does, but only after tearing down its interpreter
+    (measured 0.2–0.4 s after the node); a program that ends stops it first.
+    """
+    server = forkserver._forkserver
+    state = vars(server)
+    with state['_lock']:
+        pid = state.get('_forkserver_pid')
+        if pid is None:
+            return
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+        # multiprocessing's own stop (as its tests use it): close the pipe, reap, forget.
+        server._stop_unlocked()  # type: ignore[attr-defined]
+
+
 def _die_with_parent() -> None:
     """Have the kernel kill this process when its parent (the fork server) dies (Linux)."""
     try:
@@ -135,4 +155,4 @@ def call_in_child(function: Callable[..., Any], args: tuple[Any, ...], what: str
     raise MpmError(f'{what} failed: {payload}')
 
 
-__all__ = ['CHILD_PRELOAD', 'call_in_child', 'start_child_server']
+__all__ = ['CHILD_PRELOAD', 'call_in_child', 'start_child_server', 'stop_child_server']

@@ -431,11 +431,13 @@ class _Run:
             others = sum(count for _, count in ranked[FAILURE_REASONS_LISTED:])
             lines.append(f'{others} more starts dropped for {len(ranked) - FAILURE_REASONS_LISTED}'
                          ' other reasons')
-        if self.failing:
-            reason = ranked[0][0]
-            lines.insert(0, f'stopped: the first {sum(self.failures.values())} starts all failed '
-                         f'and none gave a usable point (the most frequent reason: {reason})')
         return lines
+
+    def failed_warning(self) -> str:
+        """Why a ``failed`` run stopped: how many starts failed, and the most frequent reason."""
+        reason = self.failures.most_common(1)[0][0]
+        return (f'stopped: the first {sum(self.failures.values())} starts all failed and none '
+                f'gave a usable point (the most frequent reason: {reason})')
 
     def stop_workers(self, until: float) -> None:
         """Stop the workers' solves and collect those in flight until ``until`` (monotonic)."""
@@ -596,6 +598,8 @@ class Search:
                                                 should_stop)
         run.stop_workers(min(time.monotonic(), deadline) + COLLECT_SHARE * config.grace_s)
         run.warnings.extend(run.failure_warnings())
+        if stop_reason == 'failed':
+            run.warnings.insert(0, run.failed_warning())
         if maximum_certificate is not None and not maximum_certificate.certified:
             run.warnings.append(f'the local maximum is not certified: '
                                 f'{maximum_certificate.reason}')

@@ -55,7 +55,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from mpm_ros.core.errors import CancelledError, InvalidInputError, MpmError
-from mpm_ros.core.isolation import call_in_child, start_child_server
+from mpm_ros.core.isolation import call_in_child, start_child_server, stop_child_server
 from mpm_ros.core.minima import Minimum
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_settings, run_config
@@ -825,6 +825,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
+        stop_child_server()
         if executor is not None:
             executor.shutdown(timeout_sec=SHUTDOWN_WAIT_S)
         if node is not None:
