@@ -48,7 +48,11 @@ def never_finite(x):
     return math.nan if abs(x).max() > 1e-3 else 0.0
 
 
-@pytest.mark.parametrize('workers', [1, 2, WORKERS_PER_CORE * usable_cores()])
+# The most this machine allows (cores × 2), up to 8: a 64-core runner would start 128.
+MOST_WORKERS = min(max_workers(), 8)
+
+
+@pytest.mark.parametrize('workers', sorted({1, 2, MOST_WORKERS}))
 def test_a_half_second_budget_ends_within_its_grace_for_any_allowed_worker_count(workers):
     search = Search()  # a cold pool: starting the workers is part of the test
     try:
