@@ -252,7 +252,9 @@ def test_late_joiner_receives_the_last_result(ros):
 
 def test_postures_republished_as_minima_arrive(ros):
     client = ros.client
-    assert client.set_parameters(time_budget=2.0)[0].successful
+    # Postures whatever the machine's load (a 2 s budget found none twice at a load of 7).
+    results = client.set_parameters(time_budget=LONG_BUDGET_S, max_postures=3)
+    assert all(r.successful for r in results), [r.reason for r in results]
     markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
     before = client.postures.count()
     response, doc = client.suggest()
