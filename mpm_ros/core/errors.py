@@ -12,12 +12,24 @@ class RobotModelError(MpmError):
     """The URDF or the robot config cannot be used (missing, unparsable, inconsistent)."""
 
 
+class UnreadableFileError(RobotModelError):
+    """A file the user named is refused: missing, not a regular file, too large, not text."""
+
+
 class ConfigError(MpmError):
     """A run or problem setting is out of range or not one of the valid choices."""
 
 
 class InvalidInputError(MpmError):
     """A posture, obstacle or function given to the core is malformed (NaN, wrong size, ...)."""
+
+
+class CancelledError(MpmError):
+    """Work was stopped before it ended (a cancel, or the node shutting down)."""
+
+
+class TimeLimitError(MpmError):
+    """Work took longer than it may and was stopped."""
 
 
 class InfeasibleNominalError(MpmError):

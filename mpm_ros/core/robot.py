@@ -61,16 +61,28 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from mpm_ros.core.errors import RobotModelError, choices_message
+from mpm_ros.core.errors import RobotModelError, UnreadableFileError, choices_message
+from mpm_ros.core.files import (
+    MAX_CONFIG_BYTES,
+    MAX_MESH_BYTES,
+    MAX_ROBOT_MESH_BYTES,
+    MAX_SRDF_BYTES,
+    MAX_URDF_BYTES,
+    checked_file,
+    read_user_text,
+    resource_path,
+    resource_search_dirs,
+    size_text,
+)
 from mpm_ros.core.types import BASE_NQ, BASE_NV, BASE_ORIENTATION, BASE_POSITION, FloatArray
 
 DEFAULT_CONFIG_NAME = 'warec1.toml'
-MAX_URDF_BYTES = 10 * 1024 * 1024
-MAX_SRDF_BYTES = 10 * 1024 * 1024
 CONTINUOUS_RANGE = (-math.pi, math.pi)  # rad: a continuous joint's bounds unless [limits] says
 SOLE_SUFFIX = '_sole'  # the sole frame added on a foot link: '<link>_sole' unless named
 PACKAGE_DIR_LEVELS = 4  # package:// URIs resolve in the URDF's folder and this many above it
 MOVABLE_JOINT_TYPES = ('revolute', 'continuous', 'prismatic')
+# The meshes pinocchio loads: those of a link's collision and visual geometry.
+MESH_ELEMENTS = ('link/collision/geometry/mesh', 'link/visual/geometry/mesh')
 
 
 @dataclass(frozen=True)
@@ -177,15 +189,13 @@ def load_robot_config(path: str | Path, urdf_override: str | Path | None = None)
 
     Raises:
         RobotModelError: missing file, TOML syntax error, missing or malformed field.
+        UnreadableFileError: a file the rules of :mod:`mpm_ros.core.files` refuse.
 
     """
     path = Path(path)
+    text = read_user_text(path, 'robot config', MAX_CONFIG_BYTES)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise RobotModelError(f'robot config not found: {path}') from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RobotModelError(f'cannot read robot config {path}: {exc}') from exc
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RobotModelError(f'robot config {path} is not valid TOML: {exc}') from exc
     try:
@@ -341,13 +351,53 @@ def _robot_root(text: str, kind: str, where: str) -> ElementTree.Element:
     return root
 
 
-def _check_urdf_xml(text: str, where: str) -> None:
+def _check_urdf_xml(text: str, where: str) -> ElementTree.Element:
     """Refuse XML that is not a URDF before pinocchio sees it (clearer errors, no crash)."""
     if len(text.encode()) > MAX_URDF_BYTES:
         raise RobotModelError(f'URDF {where} is larger than {MAX_URDF_BYTES // 2**20} MiB')
     root = _robot_root(text, 'URDF', where)
     if root.find('link') is None:
         raise RobotModelError(f'URDF {where} has no <link>')
+    return root
+
+
+def _with_checked_meshes(root: ElementTree.Element, text: str, package_dirs: list[str],
+                         where: str) -> str:
+    """The URDF with each mesh named by the file checked for it (before pinocchio reads any).
+
+    Each mesh is found as pinocchio would find it and checked by the rules of
+    :mod:`mpm_ros.core.files` (a regular file within :data:`MAX_MESH_BYTES`, every reference
+    together within :data:`MAX_ROBOT_MESH_BYTES`); it is then named by its resolved path, so
+    pinocchio reads the file that was checked.
+
+    Raises:
+        RobotModelError: a mesh not found, or refused (the message names it and the rule).
+
+    """
+    meshes = [m for pattern in MESH_ELEMENTS for m in root.findall(pattern)]
+    if not meshes:
+        return text
+    search_dirs = resource_search_dirs(package_dirs)
+    total = 0
+    for mesh in meshes:
+        filename = mesh.get('filename', '')
+        try:
+            found = resource_path(filename, search_dirs)
+            if found is None:
+                raise RobotModelError(f'mesh {filename[:200]!r} not found (looked in '
+                                      f'{", ".join(search_dirs)})')
+            resolved, size = checked_file(found, 'mesh', MAX_MESH_BYTES)
+        except UnreadableFileError as exc:
+            raise UnreadableFileError(f'URDF {where}: {exc}') from exc
+        except RobotModelError as exc:
+            raise RobotModelError(f'URDF {where}: {exc}') from exc
+        total += size
+        if total > MAX_ROBOT_MESH_BYTES:
+            raise UnreadableFileError(
+                f'URDF {where} refused: its meshes add up to more than the '
+                f'{size_text(MAX_ROBOT_MESH_BYTES)} limit of a robot (at {filename[:200]!r})')
+        mesh.set('filename', str(resolved))
+    return ElementTree.tostring(root, encoding='unicode')
 
 
 def bounded_joints_urdf(text: str, limits: Sequence[tuple[str, float, float]], where: str,
@@ -420,20 +470,13 @@ def joints_without_limits(text: str) -> tuple[tuple[str, str], ...]:
 
 
 def read_srdf(path: Path) -> str:
-    """The text of an SRDF file (the one place an SRDF is read).
+    """The text of an SRDF file (the one place an SRDF is read), under the files' rules.
 
     Raises:
-        RobotModelError: missing, unreadable, not UTF-8 or larger than MAX_SRDF_BYTES.
+        RobotModelError: missing, not a regular file, not UTF-8 or larger than MAX_SRDF_BYTES.
 
     """
-    try:
-        if path.stat().st_size > MAX_SRDF_BYTES:
-            raise RobotModelError(f'SRDF {path} is larger than {MAX_SRDF_BYTES // 2**20} MiB')
-        return path.read_text()
-    except FileNotFoundError as exc:
-        raise RobotModelError(f'SRDF not found: {path}') from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RobotModelError(f'cannot read SRDF {path}: {exc}') from exc
+    return read_user_text(path, 'SRDF', MAX_SRDF_BYTES)
 
 
 @dataclass(frozen=True)
@@ -556,6 +599,23 @@ def _convexify_meshes(geom_model: pin.GeometryModel) -> int:
     return converted
 
 
+def checked_urdf(config: RobotConfig, urdf_xml: str | None = None) -> str:
+    """The URDF to hand pinocchio: read under the files' rules, checked, meshes checked.
+
+    ``urdf_xml`` (e.g. a robot_description) replaces the file ``config.urdf_path``; its meshes
+    are looked for beside that file all the same.
+
+    Raises:
+        RobotModelError: the URDF or a mesh is refused (the message names it and the rule).
+
+    """
+    where = '<robot_description>' if urdf_xml is not None else str(config.urdf_path)
+    if urdf_xml is None:
+        urdf_xml = read_user_text(config.urdf_path, 'URDF', MAX_URDF_BYTES)
+    root = _check_urdf_xml(urdf_xml, where)
+    return _with_checked_meshes(root, urdf_xml, package_dirs(config), where)
+
+
 class RobotModel:
     """A floating-base robot: pinocchio model, collision geometry, actuated joints, feet.
 
@@ -572,14 +632,7 @@ class RobotModel:
         """
         self.config = config
         where = '<robot_description>' if urdf_xml is not None else str(config.urdf_path)
-        if urdf_xml is None:
-            try:
-                urdf_xml = config.urdf_path.read_text()
-            except FileNotFoundError as exc:
-                raise RobotModelError(f'URDF not found: {config.urdf_path}') from exc
-            except (OSError, UnicodeDecodeError) as exc:
-                raise RobotModelError(f'cannot read URDF {config.urdf_path}: {exc}') from exc
-        _check_urdf_xml(urdf_xml, where)
+        urdf_xml = checked_urdf(config, urdf_xml)
         urdf_xml, self.continuous_defaulted = bounded_joints_urdf(
             urdf_xml, config.joint_limits, where, config.config_path)
         self.model, self.collision_model, self.visual_model = build_models(
@@ -710,3 +763,18 @@ def build_models(urdf_xml: str, package_dirs: Sequence[str],
         raise RobotModelError(f'pinocchio cannot load URDF {where}: {message}') from exc
     return model, collision, visual
 
+
+def check_robot(config_path: str, urdf_path: str | None = None,
+                urdf_xml: str | None = None) -> str:
+    """Load a robot and its nominal posture to check them; says which robot it is.
+
+    What :func:`~mpm_ros.core.isolation.call_in_child` runs before a node loads a robot itself
+    (a model cannot be sent between processes; the verdict can).
+
+    Raises:
+        RobotModelError: the robot cannot be used (the reason).
+
+    """
+    robot = RobotModel(load_robot_config(config_path, urdf_override=urdf_path), urdf_xml=urdf_xml)
+    robot.nominal_configuration()
+    return f'{robot.config.name}, {len(robot.joint_names)} joints'
