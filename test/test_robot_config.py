@@ -206,6 +206,8 @@ def test_package_uris_resolve_in_package_dirs_and_a_missing_mesh_is_one_line(tmp
     path.write_text(config_text(robot.urdf, feet))
     with pytest.raises(RobotModelError) as error:
         RobotModel(load_robot_config(path))
-    assert 'pinocchio cannot load URDF' in str(error.value)
+    # Refused by the files' rules before pinocchio reads anything: the mesh and where it was
+    # looked for, on one line.
+    assert 'not found (looked in' in str(error.value)
     assert 'my_robot_description/foot.obj' in str(error.value)
     assert '\n' not in str(error.value)
