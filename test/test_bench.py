@@ -221,16 +221,49 @@ def test_speed_compares_the_solvers_on_the_same_starts(tmp_path: Path, capsys) -
     speed.main(['--strategies', 'nominal', '--solvers', 'sqp,slsqp', '--budget', '1.5',
                 '--seeds', '1', '--json', str(out)])
     import json
-    runs = json.loads(out.read_text())['runs']
+    doc = json.loads(out.read_text())
+    runs = doc['runs']
     assert [r['solver'] for r in runs] == ['sqp', 'slsqp'] and {r['seed'] for r in runs} == {0}
+    assert len(doc['probe_s']) == 2 and all(p > 0 for p in doc['probe_s'])
     table = capsys.readouterr().out
-    assert '| nominal | sqp |' in table and '| nominal | slsqp |' in table
+    assert '| nominal | current | sqp |' in table and '| nominal | current | slsqp |' in table
     # The reference's own ratio is 1; a reference that certified nothing in the budget (a
     # loaded machine) gives no ratio at all rather than a division by zero.
-    assert ('1.0× |' in table) == (runs[1]['certified'] > 0)
+    assert ('| 1.0× |' in table) == (runs[1]['certified'] > 0)
     with pytest.raises(SystemExit):
         speed.main(['--solvers', 'sqp,cplex'])
     assert "unknown solver 'cplex'; valid: sqp, slsqp, sqp-osqp" in capsys.readouterr().err
+
+
+def test_speed_against_a_baseline_tree_alternates_the_engines(tmp_path: Path, capsys) -> None:
+    """--baseline DIR: each run on both trees (here this checkout twice), in child processes."""
+    from mpm_ros.tools import speed
+    here = Path(speed.__file__).resolve().parents[2]
+    out = tmp_path / 'speed.json'
+    speed.main(['--strategies', 'nominal,uniform', '--solvers', 'sqp', '--budget', '1',
+                '--seeds', '2', '--baseline', str(here), '--json', str(out)])
+    import json
+    runs = json.loads(out.read_text())['runs']
+    assert [(r['engine'], r['strategy'], r['seed']) for r in runs] == [
+        ('baseline', 'nominal', 0), ('current', 'nominal', 0),
+        ('current', 'uniform', 0), ('baseline', 'uniform', 0),
+        ('current', 'nominal', 1), ('baseline', 'nominal', 1),
+        ('baseline', 'uniform', 1), ('current', 'uniform', 1)]
+    table = capsys.readouterr().out
+    assert '| nominal | baseline | sqp |' in table and '| uniform | current | sqp |' in table
+    with pytest.raises(SystemExit):
+        speed.main(['--baseline', str(tmp_path)])
+    assert 'not a source tree of mpm_ros' in capsys.readouterr().err
+
+
+def test_speed_parts_table_names_every_part(capsys) -> None:
+    from mpm_ros.tools import speed
+    speed.main(['--parts', '1'])
+    table = capsys.readouterr().out
+    for part in ('kinematics', 'torques + wrench QP', 'distances', 'feet projection',
+                 'QP (DAQP', 'the SQP in Python', '**one iteration**', 'iterations per solve'):
+        assert part in table
+    assert 'native / nominal' in table and 'python / nominal' in table
 
 
 def test_groups_at_coarser_radii_and_arm_solves() -> None:

@@ -1,6 +1,7 @@
 """The layers: the core imports without rclpy, matplotlib or dask, and imports no other layer."""
 
 import ast
+import importlib.machinery
 import json
 import os
 from pathlib import Path
@@ -73,7 +74,11 @@ def test_every_core_module_imports_without_rclpy_matplotlib_or_dask():
                           env=dict(os.environ), capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout.splitlines()[-1])
-    on_disk = sorted(module_name(p) for p in (PACKAGE / 'core').rglob('*.py'))
+    # Python modules and compiled extensions (the kernel, mpm_ros/core/_native.*.so).
+    compiled = [module_name(p.with_name(p.name.split('.')[0] + '.py'))
+                for p in (PACKAGE / 'core').rglob('*')
+                if any(p.name.endswith(s) for s in importlib.machinery.EXTENSION_SUFFIXES)]
+    on_disk = sorted({module_name(p) for p in (PACKAGE / 'core').rglob('*.py')} | set(compiled))
     assert report['modules'] == [m for m in on_disk if m != 'mpm_ros.core']
     assert 'mpm_ros.core.problem' in report['modules']
     assert not [m for m in report['loaded'] if m.split('.')[1:2] in (['ros'], ['viz'],

@@ -4,9 +4,12 @@ from mpm_ros.ros.node import EXECUTOR_THREADS
 from mpm_ros.tools.soak import soak
 
 REQUESTS = 40
-# Python's allocator and DDS settle within a few MB; a leak of a message or a problem per
-# request would exceed this over 40 requests.
-RSS_GROWTH_MB = 50.0
+# The obstacle moves every 10 requests: after the first, three more problems are built and kept
+# (the cache holds 4), about 12 MB each (measured: a WAREC-1 problem holds three pinocchio Data
+# of 2 MB, two collision GeometryData of 2.6 MB, one of them the compiled kernel's); Python's
+# allocator and DDS settle within a few MB more. A leak of a problem per request would exceed
+# this over 40 requests (40 x 12 MB), as would a message's of a few MB.
+RSS_GROWTH_MB = 70.0
 
 
 def test_forty_short_requests_all_answered_without_growth():

@@ -43,16 +43,21 @@ def polish_and_compare(search, spec, strategy, seed):
             f'SLSQP lowered a returned minimum from {minimum.cost:.2f} to {cost:.2f}'
         # A minimum on a flat valley (a continuum of equal cost) may slide along it: the move
         # counts across the valley's flat directions, as the distinctness rule does; and a
-        # polish that changes the cost by less than 0.01 % has slid along a valley of its own.
+        # polish that changes the cost by less than 0.01 %, or by less than the certificate's
+        # residual allows, has slid along a valley of its own.
         step = problem.difference(minimum.x, polished.x)[6:]
         flat = minimum.flat_directions
         across = step - flat.T @ (flat @ step) if flat.size else step
         moved = float(np.abs(across).max())
         print(f'cost {minimum.cost:.2f} -> {cost:.2f}, moved {np.abs(step).max():.4f} rad, '
               f'{moved:.4f} across {flat.shape[0]} flat directions')
-        assert moved <= 0.05 or minimum.cost - cost <= 1e-4 * minimum.cost, \
+        # What the first-order test cannot see: a point whose Lagrangian gradient is r (the
+        # certificate's residual) can lose about |r| · |Δx| to a polish moving it by Δx.
+        unseen = minimum.kkt_residual * problem.gradient_scale * problem.cost_scale * \
+            float(np.linalg.norm(step))
+        assert moved <= 0.05 or minimum.cost - cost <= max(1e-4 * minimum.cost, unseen), \
             f'SLSQP moved a returned minimum by {moved:.3f} rad and lowered its cost by ' \
-            f'{minimum.cost - cost:.3f}'
+            f'{minimum.cost - cost:.3f} (the residual allows {unseen:.3f})'
     return len(result.minima)
 
 

@@ -131,8 +131,6 @@ class PostureKernel {
       : model_(model),
         geom_model_(geom_model),
         data_(model),
-        torque_data_(model),
-        projection_data_(model),
         geom_data_(geom_data) {
     auto matrix = [&](const char* key) { return MatrixXd(bp::extract<MatrixXd>(config[key])); };
     auto vector = [&](const char* key) { return VectorXd(bp::extract<VectorXd>(config[key])); };
@@ -191,6 +189,8 @@ class PostureKernel {
 
   // Joint Jacobians, frame and geometry placements and the COM (with its Jacobian) at q, in
   // data_ and geom_data_ (kinematics.KinematicsModel.at with derivatives).
+  void invalidate() { queried_.resize(0); }
+
   void kinematics(const VectorXd& q) {
     Scope scope(timers_, KINEMATICS);
     pinocchio::computeJointJacobians(model_, data_, q);
@@ -216,7 +216,7 @@ class PostureKernel {
   TorqueState torque_state(const VectorXd& q, const MatrixXd& jc) {
     Scope scope(timers_, TORQUES);
     TorqueState out;
-    const VectorXd gravity = pinocchio::computeGeneralizedGravity(model_, torque_data_, q);
+    const VectorXd gravity = pinocchio::computeGeneralizedGravity(model_, data_, q);
     if (mode_ == GRAVITY) {
       out.torques = gravity.tail(model_.nv - BASE_NV);
       out.value = out.torques.squaredNorm();
@@ -507,10 +507,11 @@ class PostureKernel {
 
   // h(q) from the forward kinematics of the feet only (FeetProjection._feet_error).
   VectorXd feet_error(const VectorXd& q) {
-    pinocchio::forwardKinematics(model_, projection_data_, q);
+    invalidate();  // the projection's kinematics replace the last point's in data_
+    pinocchio::forwardKinematics(model_, data_, q);
     VectorXd out(SPATIAL * feet_.size());
     for (std::size_t k = 0; k < feet_.size(); ++k) {
-      const SE3& placement = pinocchio::updateFramePlacement(model_, projection_data_, feet_[k]);
+      const SE3& placement = pinocchio::updateFramePlacement(model_, data_, feet_[k]);
       out.segment<6>(SPATIAL * k) = pinocchio::log6(targets_[k].actInv(placement)).toVector();
     }
     return out;
@@ -623,9 +624,9 @@ class PostureKernel {
     for (int it = 0; it < PROJECTION_ITERATIONS; ++it) {
       if (!std::isfinite(worst)) return bp::object();
       if (worst <= PROJECTION_TOLERANCE) return bp::object(q);
-      pinocchio::computeJointJacobians(model_, projection_data_, q);
-      pinocchio::updateFramePlacements(model_, projection_data_);
-      const MatrixXd jacobian = feet_jacobian(projection_data_);
+      pinocchio::computeJointJacobians(model_, data_, q);
+      pinocchio::updateFramePlacements(model_, data_);
+      const MatrixXd jacobian = feet_jacobian(data_);
       bool accepted = false;
       while (damping < 1e3) {
         FeetStep step = feet_step(jacobian, q, damping, nullptr);
@@ -740,14 +741,14 @@ class PostureKernel {
     const Index nv = model_.nv;
     if (mode_ == GRAVITY) {
       MatrixXd dg = MatrixXd::Zero(nv, nv);
-      pinocchio::computeGeneralizedGravityDerivatives(model_, torque_data_, q, dg);
+      pinocchio::computeGeneralizedGravityDerivatives(model_, data_, q, dg);
       const MatrixXd tau_jac = dg.bottomRows(nv - BASE_NV);
       gradient = 2.0 * tau_jac.transpose() * torques;
       residual = curvature ? tau_jac : MatrixXd(0, nv);
       return;
     }
     MatrixXd dr = MatrixXd::Zero(nv, nv);
-    pinocchio::computeStaticTorqueDerivatives(model_, torque_data_, q, joint_forces(wrenches), dr);
+    pinocchio::computeStaticTorqueDerivatives(model_, data_, q, joint_forces(wrenches), dr);
     VectorXd weights(nv);
     weights << nu, 2.0 * torques;
     gradient = dr.transpose() * weights;
@@ -877,7 +878,10 @@ class PostureKernel {
  private:
   Model model_;
   GeometryModel geom_model_;
-  Data data_, torque_data_, projection_data_;
+  // One Data for everything (a Data of a 34-DoF robot is about 2 MB): the torques and their
+  // derivatives recompute the same placements and joint Jacobians of the same q, and the
+  // projection, which moves q, invalidates the kinematics it overwrites.
+  Data data_;
   GeometryData geom_data_;
   CostMode mode_ = CONTACT;
   MatrixXd contact_rows_;

@@ -106,9 +106,16 @@ class FeetProjection:
         self.feet = feet
         self._bounds = bounds
         self._integrate = integrate
-        self._data = model.createData()
+        self._scratch: pin.Data | None = None
         self._chord_jacobian: FloatArray | None = None
         self._chord_inverses: dict[bytes, FloatArray | None] = {}
+
+    @property
+    def _data(self) -> pin.Data:
+        """Scratch data, made on first use (about 2 MB; the compiled kernel projects itself)."""
+        if self._scratch is None:
+            self._scratch = self.model.createData()
+        return self._scratch
 
     def project(self, x: FloatArray,
                 near: FloatArray | None = None) -> FloatArray | None:
