@@ -63,6 +63,78 @@ class Sphere:
                              ineq_groups=np.array([0]), ineq_keys=np.array([0]))
 
 
+class Wedge:
+    """min x_1 + 0.1·x_0² above the V x_1 >= |x_0| − 1: one group of two pieces (a kink).
+
+    Like a distance between polytopes: the group's value is the larger piece; a plain
+    linearization holds only that piece (the witness), a refined one both. The optimum is the
+    corner (0, −1), where both pieces are active with multipliers 0.5.
+    """
+
+    tangent_dim = 2
+    gradient_scale = 1.0
+    compared_offset = 0
+    PIECES = np.array([[1.0, -1.0], [-1.0, -1.0]])  # piece i: PIECES[i]·x − 1 <= 0
+
+    def __init__(self):
+        self.refined = []  # the refine flag of each linearization, in order
+
+    def step_bounds(self, x):
+        return np.full(2, -np.inf), np.full(2, np.inf)
+
+    def integrate(self, x, dx):
+        return x + dx
+
+    def difference(self, x0, x1):
+        return x1 - x0
+
+    def project(self, x, near=None):
+        return x
+
+    def enrich(self, lin, trial):
+        return lin
+
+    def evaluate(self, x):
+        return Evaluation(x=np.array(x), cost=float(x[1] + 0.1 * x[0] ** 2), eq=np.zeros(0),
+                          group_keys=np.array([0]),
+                          group_values=np.array([(self.PIECES @ x - 1.0).max()]))
+
+    def linearize(self, evaluation, refine, curvature=True):
+        x = evaluation.x
+        values = self.PIECES @ x - 1.0
+        rows = np.arange(2) if refine else np.array([int(np.argmax(values))])
+        self.refined.append(refine)
+        return Linearization(evaluation=evaluation, gradient=np.array([0.2 * x[0], 1.0]),
+                             curvature=None, eq_jacobian=np.zeros((0, 2)), ineq=values[rows],
+                             ineq_jacobian=self.PIECES[rows],
+                             ineq_groups=np.zeros(rows.size, dtype=np.int64), ineq_keys=rows)
+
+
+@pytest.mark.parametrize('x0', [(1.0, 0.1), (-3.0, 2.5)])
+def test_a_failed_correction_refines_the_model_before_the_solve_stalls(x0):
+    # Sliding along one piece past the corner, the full step violates the other piece and the
+    # second-order correction (the witness row shifted) cannot repair it: 'kink' refines from
+    # there on; 'adaptive' (the solver before) first stalls, 12 rejected trials each time.
+    results = {}
+    for mode in ('kink', 'adaptive'):
+        problem = Wedge()
+        result = SqpSolver(problem, SqpSettings(refine=mode)).solve(np.array(x0))
+        assert result.converged and result.refined
+        np.testing.assert_allclose(result.x, [0.0, -1.0], atol=1e-6)
+        results[mode] = result
+    assert SqpSettings().refine == 'kink'
+    assert results['kink'].evaluations * 4 < results['adaptive'].evaluations
+
+
+def test_a_plain_model_of_a_kink_stalls_and_refining_from_the_start_converges():
+    never = SqpSolver(Wedge(), SqpSettings(refine='never')).solve(np.array([1.0, 0.1]))
+    assert never.status == 'stalled' and not never.refined
+    problem = Wedge()
+    always = SqpSolver(problem, SqpSettings(refine='always')).solve(np.array([1.0, 0.1]))
+    assert always.converged and all(problem.refined)
+    np.testing.assert_allclose(always.x, [0.0, -1.0], atol=1e-9)
+
+
 def sphere_optimum():
     # min −x0 − x1 − x2 with x0 <= 0.3, x1 <= 0.4 on the sphere: both active, x2 = √(1 − .25).
     return np.array([0.3, 0.4, math.sqrt(1.0 - 0.09 - 0.16)])

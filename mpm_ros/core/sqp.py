@@ -30,9 +30,13 @@ correction (the same QP with the constants shifted by the trial's true constrain
 the full step fails. The penalty ρ follows the multipliers (Powell's rule) and is raised when
 the step's predicted decrease would be negative (Nocedal & Wright, eq. 18.36).
 
-A solve that cannot make the merit decrease any more with the current model asks the problem
-for a *refined* linearization once (``refine='adaptive'``: for robots, the extra smooth pieces of
-the distance groups that are almost in contact), and otherwise stops as ``stalled``.
+A nonsmooth group changes pieces along a step (a box's nearest face becomes another one): then
+the trial's model error is of first order, and the second-order correction, which only shifts
+the rows, cannot repair it. From the first step where that happens (``refine='kink'``), or once
+the merit cannot decrease any more with the current model, every linearization is *refined*
+(for robots: with the extra smooth pieces of the distance groups almost in contact); a refined
+model that still cannot decrease the merit takes the pieces the rejected step met
+(:meth:`~SqpProblem.enrich`) and otherwise stops as ``stalled``.
 """
 
 from __future__ import annotations
@@ -64,8 +68,8 @@ SqpStatus = Literal['converged', 'stalled', 'iteration_limit', 'deadline', 'qp_f
                     'nonfinite']
 HessianModel = Literal['bfgs', 'gauss-newton']
 HESSIAN_MODELS: tuple[HessianModel, ...] = ('bfgs', 'gauss-newton')
-RefineMode = Literal['adaptive', 'always', 'never']
-REFINE_MODES: tuple[RefineMode, ...] = ('adaptive', 'always', 'never')
+RefineMode = Literal['kink', 'adaptive', 'always', 'never']
+REFINE_MODES: tuple[RefineMode, ...] = ('kink', 'adaptive', 'always', 'never')
 
 
 @dataclass(frozen=True)
@@ -90,8 +94,9 @@ class SqpSettings:
         initial_hessian: B_0 = this × I for BFGS.
         max_curvature: BFGS updates implying more curvature than this are skipped.
         qp_solver: 'daqp' (exact, dense active set) or 'osqp' (ADMM, tight tolerances).
-        refine: 'adaptive' (ask for the groups' pieces once the model stalls), 'always',
-            'never'.
+        refine: when the linearizations carry the nonsmooth groups' extra pieces: 'kink' (from
+            the first step whose second-order correction fails, or once the model stalls),
+            'adaptive' (only once the model stalls), 'always', 'never'.
         armijo: sufficient-decrease fraction of the line search.
         backtrack: step reduction factor of the line search.
         max_backtracks: trials per iteration before the solve counts as stalled.
@@ -129,7 +134,7 @@ class SqpSettings:
     initial_hessian: float = 0.01
     max_curvature: float = 1e4
     qp_solver: QpSolverName = 'daqp'
-    refine: RefineMode = 'adaptive'
+    refine: RefineMode = 'kink'
     armijo: float = 1e-4
     backtrack: float = 0.5
     max_backtracks: int = 12
@@ -307,6 +312,41 @@ class _Step:
 
 
 @dataclass
+class _Search:
+    """The outcome of one line search.
+
+    Attributes:
+        accepted: the accepted trial's evaluation, or None.
+        tried: the trial evaluations made.
+        alpha: the accepted step length (1 for a corrected step; 0 when none was accepted).
+        rejected: the full step's evaluation when nothing was accepted (what the model missed).
+        kink: the second-order correction was tried and rejected: the trial's model error is
+            not the groups' curvature, so their pieces changed along the step.
+
+    """
+
+    accepted: Evaluation | None
+    tried: int
+    alpha: float
+    rejected: Evaluation | None = None
+    kink: bool = False
+
+
+@dataclass
+class _Iterate:
+    """The state one solve carries from iteration to iteration."""
+
+    lin: Linearization
+    bfgs: FloatArray
+    penalty: float
+    box: float
+    refined: bool
+    evaluations: int = 1
+    enrichments: int = 0
+    kkt: float = math.inf
+
+
+@dataclass
 class SqpSolver:
     """Minimizes or maximizes one problem from many starts (module docstring)."""
 
@@ -359,121 +399,150 @@ class SqpSolver:
         start = time.monotonic()
         problem, s = self.problem, self.settings
         sign = 1.0 if sense == 'minimize' else -1.0
-        use_curvature = s.hessian == 'gauss-newton' and sense == 'minimize'
-        refined = s.refine == 'always'
-        evaluations = 0
-        n = problem.tangent_dim
-        scale = problem.gradient_scale
-        bfgs = s.initial_hessian * np.eye(n) if hessian is None else np.array(hessian)
-
-        def result(lin: Linearization, status: SqpStatus, iterations: int,
-                   kkt: float) -> SqpResult:
-            ev = lin.evaluation
-            return SqpResult(x=ev.x, cost=float(ev.cost), status=status, iterations=iterations,
-                             evaluations=evaluations, kkt_residual=float(kkt),
-                             violation=max(ev.eq_violation, ev.ineq_violation),
-                             refined=refined, elapsed_s=time.monotonic() - start,
-                             hessian=None if use_curvature else bfgs, linearization=lin)
-
-        projected = problem.project(np.array(x0, dtype=float))
-        x = projected if projected is not None else np.array(x0, dtype=float)
-        ev = problem.evaluate(x)
-        evaluations += 1
-        lin = problem.linearize(ev, refined, use_curvature)
-        if not lin.finite:
-            return result(lin, 'nonfinite', 0, math.inf)
-        penalty = s.initial_penalty
-        box = s.max_step
-        enrichments = 0
-        kkt = math.inf
-        status: SqpStatus = 'iteration_limit'
+        curvature = s.hessian == 'gauss-newton' and sense == 'minimize'
+        it = self._start(np.array(x0, dtype=float), curvature, hessian)
+        status: SqpStatus = 'iteration_limit' if it.lin.finite else 'nonfinite'
         iteration = 0
-        while iteration < s.max_iterations:
+        while status == 'iteration_limit' and iteration < s.max_iterations:
             if (deadline is not None and time.monotonic() >= deadline) or \
                     (should_stop is not None and should_stop()):
                 status = 'deadline'
                 break
             iteration += 1
-            if use_curvature and lin.curvature is not None:
-                hessian = lin.curvature + s.regularization * np.eye(n)
-            else:
-                hessian = bfgs
+            lin = it.lin
+            model = lin.curvature + s.regularization * np.eye(problem.tangent_dim) \
+                if curvature and lin.curvature is not None else it.bfgs
             step_lower, step_upper = problem.step_bounds(lin.x)
-            qp = build_qp(lin, hessian, step_lower, step_upper, box, sign)
-            solution, relaxed = self._solve_qp(qp, penalty)
+            qp = build_qp(lin, model, step_lower, step_upper, it.box, sign)
+            solution, relaxed = self._solve_qp(qp, it.penalty)
             if not solution.solved:
                 status = 'qp_failure'
                 break
-            d = solution.x
-            kkt = self._kkt(lin, qp, solution, sign, step_lower, step_upper) / scale
-            ev = lin.evaluation
-            if kkt <= s.kkt_tolerance and ev.eq_violation <= s.eq_tolerance and \
-                    ev.ineq_violation <= s.ineq_tolerance:
+            it.kkt = self._kkt(lin, qp, solution, sign, step_lower, step_upper) / \
+                problem.gradient_scale
+            if self._satisfied(lin.evaluation, it.kkt):
                 status = 'converged'
                 break
-            row_mu = {int(k): float(m) for k, m in zip(lin.ineq_keys,
-                                                       solution.ineq_multipliers) if m > 0.0}
-            if not relaxed:
-                # Powell's rule; an elastic QP's multipliers are its slack price, not the
-                # problem's, and would feed back into that price.
-                largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
-                largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
-                target = s.penalty_margin * largest
-                penalty = max(target, s.penalty_memory * penalty
-                              + (1.0 - s.penalty_memory) * target)
-            else:
-                # The linearized constraints are inconsistent: feasibility first.
-                penalty *= s.infeasible_penalty_growth
-            step = _Step(lin, hessian, qp, solution)
-            step.model_groups = group_model(lin, lin.ineq + lin.ineq_jacobian @ d)
-            model_violation = float(np.abs(ev.eq + lin.eq_jacobian @ d).sum()) + \
-                sum(max(v, 0.0) for v in step.model_groups.values())
-            removed = ev.violation - model_violation
-            quadratic = qp.objective(d)
-            if not relaxed and removed > 0.0 and \
-                    penalty * removed - quadratic < s.penalty_descent * penalty * removed:
-                # Enough weight on the violation the step removes for a descent direction.
-                penalty = max(penalty, quadratic / (1.0 - s.penalty_descent) / removed)
-            penalty = min(penalty, s.max_penalty)
-            accepted, tried, alpha, rejected = self._line_search(step, sign, penalty, removed)
-            evaluations += tried
-            # The step box follows the line search: what was accepted is where the model holds.
-            longest = float(np.max(np.abs(d), initial=0.0))
-            if accepted is not None and alpha >= 1.0 and longest >= s.box_full_fraction * box:
-                box = min(s.max_step, s.box_growth * box)
-            elif accepted is not None and alpha < 1.0:
-                box = max(s.min_step, alpha * longest)
-            if accepted is None:
-                if s.refine == 'adaptive' and not refined:
-                    refined = True
-                    lin = problem.linearize(lin.evaluation, True, use_curvature)
-                    continue
-                if refined and rejected is not None and enrichments < s.max_enrichments:
-                    enriched = problem.enrich(lin, rejected)
-                    if enriched is not lin:
-                        enrichments += 1
-                        lin = enriched
-                        continue
-                # No step helps: the point may still be stationary with better multipliers
-                # than this QP's (its step is where the model, not the problem, points).
-                best = first_order(lin, sign, step_lower, step_upper, s.ineq_tolerance * 10)[0]
-                kkt = best / scale
-                status = 'converged' if kkt <= s.kkt_tolerance and \
-                    ev.eq_violation <= s.eq_tolerance and \
-                    ev.ineq_violation <= s.ineq_tolerance else 'stalled'
-                break
-            enrichments = 0
-            new_lin = problem.linearize(accepted, refined, use_curvature)
+            step = _Step(lin, model, qp, solution)
+            removed = self._update_penalty(it, step, relaxed)
+            search = self._line_search(step, sign, it.penalty, removed)
+            it.evaluations += search.tried
+            self._update_box(it, solution.x, search)
+            if search.accepted is None:
+                status = self._recover(it, search, sign, curvature, step_lower, step_upper)
+                continue
+            if search.kink and s.refine == 'kink':
+                # A distance group changed pieces along the step: from now on the model
+                # carries the pieces near contact (the search failed: _recover does it now).
+                it.refined = True
+            it.enrichments = 0
+            new_lin = problem.linearize(search.accepted, it.refined, curvature)
+            if new_lin.finite and not curvature:
+                self._update_bfgs(it, new_lin, solution, sign)
+            it.lin = new_lin
             if not new_lin.finite:
-                return result(new_lin, 'nonfinite', iteration, kkt)
-            if not use_curvature:
-                y = lagrangian_gradient(new_lin, sign, solution.eq_multipliers, row_mu) - \
-                    lagrangian_gradient(lin, sign, solution.eq_multipliers, row_mu)
-                bfgs = damped_bfgs(bfgs, problem.difference(lin.x, new_lin.x), y,
-                                   s.max_curvature)
-                bfgs = _well_conditioned(bfgs, s.initial_hessian)
-            lin = new_lin
-        return result(lin, status, iteration, kkt)
+                status = 'nonfinite'
+        ev = it.lin.evaluation
+        return SqpResult(x=ev.x, cost=float(ev.cost), status=status, iterations=iteration,
+                         evaluations=it.evaluations, kkt_residual=float(it.kkt),
+                         violation=max(ev.eq_violation, ev.ineq_violation), refined=it.refined,
+                         elapsed_s=time.monotonic() - start,
+                         hessian=None if curvature else it.bfgs, linearization=it.lin)
+
+    def _start(self, x0: FloatArray, curvature: bool, hessian: FloatArray | None) -> _Iterate:
+        """The start projected onto the equalities, evaluated and linearized."""
+        problem, s = self.problem, self.settings
+        projected = problem.project(x0)
+        refined = s.refine == 'always'
+        ev = problem.evaluate(projected if projected is not None else x0)
+        bfgs = s.initial_hessian * np.eye(problem.tangent_dim) if hessian is None else \
+            np.array(hessian)
+        return _Iterate(lin=problem.linearize(ev, refined, curvature), bfgs=bfgs,
+                        penalty=s.initial_penalty, box=s.max_step, refined=refined)
+
+    def _satisfied(self, ev: Evaluation, kkt: float) -> bool:
+        """The first-order test (module docstring) with the relative residual ``kkt``."""
+        s = self.settings
+        return kkt <= s.kkt_tolerance and ev.eq_violation <= s.eq_tolerance and \
+            ev.ineq_violation <= s.ineq_tolerance
+
+    def _update_penalty(self, it: _Iterate, step: _Step, relaxed: bool) -> float:
+        """Move ρ for the step (Powell's rule, descent, cap); returns the violation it removes.
+
+        Also records the step's model of each group (``step.model_groups``).
+        """
+        s = self.settings
+        lin, solution, d = step.lin, step.solution, step.solution.x
+        if not relaxed:
+            # Powell's rule; an elastic QP's multipliers are its slack price, not the
+            # problem's, and would feed back into that price.
+            largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
+            largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
+            target = s.penalty_margin * largest
+            it.penalty = max(target, s.penalty_memory * it.penalty
+                             + (1.0 - s.penalty_memory) * target)
+        else:
+            # The linearized constraints are inconsistent: feasibility first.
+            it.penalty *= s.infeasible_penalty_growth
+        step.model_groups = group_model(lin, lin.ineq + lin.ineq_jacobian @ d)
+        ev = lin.evaluation
+        model_violation = float(np.abs(ev.eq + lin.eq_jacobian @ d).sum()) + \
+            sum(max(v, 0.0) for v in step.model_groups.values())
+        removed = ev.violation - model_violation
+        quadratic = step.qp.objective(d)
+        if not relaxed and removed > 0.0 and \
+                it.penalty * removed - quadratic < s.penalty_descent * it.penalty * removed:
+            # Enough weight on the violation the step removes for a descent direction.
+            it.penalty = max(it.penalty, quadratic / (1.0 - s.penalty_descent) / removed)
+        it.penalty = min(it.penalty, s.max_penalty)
+        return removed
+
+    def _update_box(self, it: _Iterate, d: FloatArray, search: _Search) -> None:
+        """The step box follows the line search: what was accepted is where the model holds."""
+        s = self.settings
+        longest = float(np.max(np.abs(d), initial=0.0))
+        if search.accepted is not None and search.alpha >= 1.0 and \
+                longest >= s.box_full_fraction * it.box:
+            it.box = min(s.max_step, s.box_growth * it.box)
+        elif search.accepted is not None and search.alpha < 1.0:
+            it.box = max(s.min_step, search.alpha * longest)
+
+    def _recover(self, it: _Iterate, search: _Search, sign: float, curvature: bool,
+                 step_lower: FloatArray, step_upper: FloatArray) -> SqpStatus:
+        """After a line search that accepted nothing: a richer model, or the final verdict.
+
+        Returns 'iteration_limit' to go on (with the refined linearization, or with the pieces
+        the rejected step revealed), else 'converged' or 'stalled'.
+        """
+        problem, s = self.problem, self.settings
+        lin = it.lin
+        if s.refine in ('kink', 'adaptive') and not it.refined:
+            it.refined = True
+            it.lin = problem.linearize(lin.evaluation, True, curvature)
+            return 'iteration_limit'
+        if it.refined and search.rejected is not None and it.enrichments < s.max_enrichments:
+            enriched = problem.enrich(lin, search.rejected)
+            if enriched is not lin:
+                it.enrichments += 1
+                it.lin = enriched
+                return 'iteration_limit'
+        # No step helps: the point may still be stationary with better multipliers than this
+        # QP's (its step is where the model, not the problem, points).
+        best = first_order(lin, sign, step_lower, step_upper, s.ineq_tolerance * 10)[0]
+        it.kkt = best / problem.gradient_scale
+        return 'converged' if self._satisfied(lin.evaluation, it.kkt) else 'stalled'
+
+    def _update_bfgs(self, it: _Iterate, new_lin: Linearization, solution: QpSolution,
+                     sign: float) -> None:
+        """Damped BFGS on the Lagrangian's gradient change, the QP's multipliers held fixed."""
+        s, lin = self.settings, it.lin
+        row_mu = {int(k): float(m) for k, m in zip(lin.ineq_keys, solution.ineq_multipliers)
+                  if m > 0.0}
+        y = lagrangian_gradient(new_lin, sign, solution.eq_multipliers, row_mu) - \
+            lagrangian_gradient(lin, sign, solution.eq_multipliers, row_mu)
+        bfgs = damped_bfgs(it.bfgs, self.problem.difference(lin.x, new_lin.x), y,
+                           s.max_curvature)
+        it.bfgs = _well_conditioned(bfgs, s.initial_hessian)
 
     @staticmethod
     def _kkt(lin: Linearization, qp: QpProblem, solution: QpSolution, sign: float,
@@ -495,27 +564,22 @@ class SqpSolver:
         moved = self.problem.project(self.problem.integrate(lin.x, dx), lin)
         return None if moved is None else self.problem.evaluate(moved)
 
-    def _line_search(self, step: _Step, sign: float, penalty: float, removed: float,
-                     ) -> tuple[Evaluation | None, int, float, Evaluation | None]:
-        """Backtrack on the merit from the full step, with one second-order correction.
-
-        Returns the accepted evaluation (None if none), the trials made, the step length, and
-        the full step's evaluation when nothing was accepted (what the model missed).
-        """
+    def _line_search(self, step: _Step, sign: float, penalty: float, removed: float) -> _Search:
+        """Backtrack on the merit from the full step, with one second-order correction."""
         s = self.settings
         lin, d = step.lin, step.solution.x
         merit = self._merit(lin.evaluation, sign, penalty)
         slope = sign * float(lin.gradient @ d) - penalty * removed
         if not slope < 0.0:
             slope = -1e-12
-        alpha, tried = 1.0, 0
+        alpha, tried, kink = 1.0, 0, False
         first: Evaluation | None = None
         for attempt in range(s.max_backtracks):
             trial = self._trial(lin, alpha * d)
             tried += 1
             if trial is not None and \
                     self._merit(trial, sign, penalty) <= merit + s.armijo * alpha * slope:
-                return trial, tried, alpha, None
+                return _Search(trial, tried, alpha, kink=kink)
             if attempt == 0:
                 first = trial
             if attempt == 0 and trial is not None and trial.finite and \
@@ -526,9 +590,10 @@ class SqpSolver:
                     tried += 1
                     if soc is not None and \
                             self._merit(soc, sign, penalty) <= merit + s.armijo * slope:
-                        return soc, tried, 1.0, None
+                        return _Search(soc, tried, 1.0)
+                    kink = True
             alpha *= s.backtrack
-        return None, tried, 0.0, first
+        return _Search(None, tried, 0.0, first, kink)
 
     def _second_order_correction(self, step: _Step, trial: Evaluation,
                                  penalty: float) -> FloatArray | None:
