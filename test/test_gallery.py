@@ -182,7 +182,7 @@ def test_labels():
 
 def test_result_without_local_maximum_and_more_minima_than_drawn(run_result, tmp_path):
     problem, result = run_result
-    minima = result.minima * 4  # 16 panels' worth; 12 are drawn
+    minima = (result.minima * 16)[:16]  # 16 panels' worth, however many the run found; 12 drawn
     result = replace(result, minima=minima, local_maximum=None)
     image = read(render_result(problem, result, tmp_path / 'capped.png', max_postures=12))
     columns = default_columns(13)
