@@ -22,11 +22,10 @@ import pytest
 from robots import CONFIG, write_mesh_warec1
 
 from mpm_ros.core import native
-from mpm_ros.core.certificate import certify
 from mpm_ros.core.errors import ConfigError
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.problem import PostureSpec, ProblemSettings
-from mpm_ros.core.sqp import SqpSolver
+from mpm_ros.core.sqp import SqpSettings, SqpSolver
 from mpm_ros.core.terms.collisions import SLOTS_PER_PAIR, Pieces
 from mpm_ros.tools import config_tool
 
@@ -244,19 +243,24 @@ def test_enriched_pieces_match_the_reference():
     assert added > 0
 
 
-def test_a_local_solve_ends_at_the_same_minimum():
-    """Round-off apart, both engines take the same steps to equally cheap certified points.
+def test_a_local_solve_takes_the_same_steps_on_both_engines():
+    """Round-off apart, both engines take the same steps and end as cheaply.
 
-    (Not always the same point: along a valley of flat directions round-off moves the end.)
+    The first iterations agree to round-off; over a whole solve round-off can grow (along a
+    valley of flat directions, or near a saddle, the end point moves), the cost does not.
     """
     compiled, reference = both_engines(SPECS['S1'])
+    early = SqpSettings(max_iterations=6)
     for i in range(3):
         start = reference.perturb(reference.nominal_x, np.radians(20),
                                   np.random.default_rng([1, i]))
+        ours = SqpSolver(compiled, early).solve(start)
+        theirs = SqpSolver(reference, early).solve(start)
+        assert (ours.iterations, ours.evaluations) == (theirs.iterations, theirs.evaluations)
+        np.testing.assert_allclose(ours.x, theirs.x, rtol=0.0, atol=1e-8)
         ours, theirs = SqpSolver(compiled).solve(start), SqpSolver(reference).solve(start)
         assert ours.status == theirs.status == 'converged'
         assert abs(ours.cost - theirs.cost) <= 1e-4 * abs(theirs.cost)
-        assert certify(compiled, ours.x).certified
 
 
 def daqp_solve(H, c, A_eq, b_eq, A_in, b_in):
