@@ -31,8 +31,10 @@ browser:
 		     'the browser tests will be skipped; enable them with: sudo apt-get install chromium'; \
 	fi
 
+# ruff (style), then the import contracts of .importlinter (the layers; no ROS in the core).
 lint: $(STAMP)
 	$(BIN)/ruff check mpm_ros test urdf setup.py
+	$(BIN)/lint-imports --no-logo --no-cache
 
 typecheck: $(STAMP)
 	$(BIN)/mypy mpm_ros

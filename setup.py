@@ -29,9 +29,11 @@ extras_require = {
     'operator': ['viser==1.1.1', 'yourdfpy==0.0.60'],
     'test': [
         'pytest==9.2.0',
+        'pytest-xdist==3.8.0',
         'hypothesis==6.173.2',
         'ruff==0.17.7',
         'mypy==2.4.1',
+        'import-linter==2.16',
         'ros-jazzy-domain-coordinator==0.12.0',
         'playwright==1.65.2',
     ],

@@ -1,6 +1,12 @@
-"""The layers: the core imports without rclpy, matplotlib or dask, and imports no other layer."""
+"""What import-linter cannot see: the core imports, at run time, without rclpy, matplotlib or dask.
 
-import ast
+The import rules themselves (tools > ros > viz > core, and no ROS 2, matplotlib or dask named by
+any import in the core) are the contracts in ``.importlinter``, checked by ``lint-imports`` in
+``make lint``. Only running the imports shows what no import statement names (a module loaded by
+name, a dependency that pulls rclpy in), and the public API is a matter of values, not imports.
+"""
+
+import configparser
 import json
 import os
 from pathlib import Path
@@ -8,19 +14,14 @@ import subprocess
 import sys
 import textwrap
 
-import pytest
-
 import mpm_ros
 import mpm_ros.core
 
 PACKAGE = Path(mpm_ros.__file__).parent
-LAYERS = ('core', 'ros', 'viz', 'tools')
-# What each layer may import of the others (the rule in each subpackage's __init__).
-ALLOWED = {'core': set(), 'viz': {'core'}, 'ros': {'core', 'viz'},
-           'tools': {'core', 'ros', 'viz'}}
-BLOCKED = ('rclpy', 'rcl_interfaces', 'builtin_interfaces', 'geometry_msgs', 'sensor_msgs',
-           'std_msgs', 'std_srvs', 'trajectory_msgs', 'visualization_msgs', 'matplotlib', 'dask',
-           'distributed')
+# The packages the core must not import: the forbidden list of the contract in .importlinter.
+CONTRACTS = configparser.ConfigParser()
+CONTRACTS.read(PACKAGE.parent / '.importlinter')
+BLOCKED = tuple(CONTRACTS['importlinter:contract:plain-core']['forbidden_modules'].split())
 
 # Imports every core module with BLOCKED made unimportable; prints what got imported.
 IMPORT_CORE = textwrap.dedent("""
@@ -52,23 +53,8 @@ def module_name(path: Path) -> str:
     return '.'.join(parts[:-1] if parts[-1] == '__init__' else parts)
 
 
-def imported_layers(path: Path) -> set[str]:
-    """The mpm_ros layers a module imports, wherever the import stands (lazy ones too)."""
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        names = []
-        if isinstance(node, ast.Import):
-            names = [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            names = [node.module] + [f'{node.module}.{alias.name}' for alias in node.names]
-        for name in names:
-            parts = name.split('.')
-            if parts[0] == 'mpm_ros' and len(parts) > 1 and parts[1] in LAYERS:
-                found.add(parts[1])
-    return found
-
-
 def test_every_core_module_imports_without_rclpy_matplotlib_or_dask():
+    assert {'rclpy', 'sensor_msgs', 'matplotlib', 'dask'} <= set(BLOCKED)
     done = subprocess.run([sys.executable, '-c', IMPORT_CORE, ','.join(BLOCKED)],
                           env=dict(os.environ), capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -78,13 +64,6 @@ def test_every_core_module_imports_without_rclpy_matplotlib_or_dask():
     assert 'mpm_ros.core.problem' in report['modules']
     assert not [m for m in report['loaded'] if m.split('.')[1:2] in (['ros'], ['viz'],
                                                                       ['tools'])]
-
-
-@pytest.mark.parametrize('layer', LAYERS)
-def test_layers_import_only_what_their_rule_allows(layer):
-    for path in sorted((PACKAGE / layer).rglob('*.py')):
-        others = imported_layers(path) - {layer}
-        assert others <= ALLOWED[layer], f'{path.relative_to(PACKAGE)} imports {others}'
 
 
 def test_the_public_api_is_the_cores():
