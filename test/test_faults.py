@@ -77,7 +77,8 @@ def test_an_exception_in_one_start_is_counted_not_raised():
 
 
 PARENT = textwrap.dedent("""
-    import sys
+    from mpm_ros.core.problem import PostureSpec
+    from mpm_ros.core.robot import default_config_path
     from mpm_ros.core.search import RunConfig, Search
     search = Search()
     search.warm(2)
@@ -109,7 +110,11 @@ def test_workers_exit_when_their_parent_is_killed():
     try:
         workers = [int(p) for p in parent.stdout.readline().split()]
         assert workers
-        time.sleep(1.5)  # mid-run
+        # Mid-run: each worker in its loop (solving the run's starts), the parent alive.
+        assert wait_until(lambda: all(_ignores_sigint(w) for w in workers), 30.0), \
+            'the workers did not start solving in 30 s'
+        time.sleep(0.5)
+        assert parent.poll() is None, 'the parent ended by itself: nothing tested'
         parent.kill()
         parent.wait(timeout=10)
         assert _wait_gone(workers, timeout=10) == []
