@@ -42,8 +42,10 @@ from mpm_ros.ros.node import PostureSuggester
 # Tests that need postures do not rely on it: they ask for LONG_BUDGET_S capped by
 # max_postures (done in about a second here, and on a much slower machine still well inside).
 BUDGET_S = 2.0
-# Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default).
-OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
+# Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default). A request ends
+# at its first posture: most tests only need the node to answer; the few that need the budget
+# to end the run (anytime messages, cancel, the status) lift the cap (max_postures 0).
+OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 1,
              'strategy': 'mpm', 'cost': 'contact', 'sigma_deg': 0.0, 'marker_postures': 10,
              'marker_spacing': 1.5, 'suggestions': 8, 'suggestion_cost_factor': 2.0}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
@@ -250,7 +252,7 @@ def test_late_joiner_receives_the_last_result(ros):
 
 def test_postures_republished_as_minima_arrive(ros):
     client = ros.client
-    assert client.set_parameters(time_budget=2.0)[0].successful
+    assert all(r.successful for r in client.set_parameters(time_budget=2.0, max_postures=0))
     markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
     before = client.postures.count()
     response, doc = client.suggest()
@@ -273,7 +275,7 @@ def test_postures_republished_as_minima_arrive(ros):
 
 def test_second_call_is_busy_and_cancel_returns_what_was_found(ros):
     client = ros.client
-    assert client.set_parameters(time_budget=60.0)[0].successful
+    assert all(r.successful for r in client.set_parameters(time_budget=60.0, max_postures=0))
     before = client.postures.count()
     started = time.monotonic()
     first = client.call_async('suggest')
@@ -680,6 +682,7 @@ def test_bad_explore_from_is_refused_and_the_centre_kept(ros, names, positions, 
 
 def test_status_reports_progress_then_the_outcome(ros):
     status = Collector(ros.client.node, String, '/posture_suggester/status')
+    assert ros.client.set_parameters(max_postures=0)[0].successful
     status.wait(1)
     before = status.count()
     response, doc = ros.client.suggest()

@@ -31,7 +31,10 @@ from mpm_ros.core.search import GRACE_S
 from mpm_ros.tools.soak import children_of
 
 STARTUP_TIMEOUT_S = 30.0
-BUDGET_S = 1.5  # the module node's
+# The module node's: a request ends at its first posture or after 1.5 s. Tests that need the
+# budget to end a run lift the cap (max_postures 0) and put both back.
+BUDGET_S = 1.5
+MAX_POSTURES = 1
 
 
 def alive(pid: int) -> bool:
@@ -80,7 +83,8 @@ class NodeProcess:
 
 @pytest.fixture(scope='module')
 def node_process():
-    node = NodeProcess('proc', workers=2, time_budget=BUDGET_S, seed=5)
+    node = NodeProcess('proc', workers=2, time_budget=BUDGET_S, max_postures=MAX_POSTURES,
+                       seed=5)
     yield node
     node.close()
 
@@ -106,7 +110,7 @@ def test_request_across_processes_with_two_workers(node_process):
         assert len(message.points) == doc['postures']
         assert len(message.points[0].positions) == 28
     finally:
-        results = client.set_parameters(time_budget=BUDGET_S, max_postures=0)
+        results = client.set_parameters(time_budget=BUDGET_S, max_postures=MAX_POSTURES)
         assert all(r.successful for r in results)
 
 
@@ -117,8 +121,10 @@ def test_absurd_messages_are_refused_unread_and_the_node_keeps_serving(node_proc
     # Other tests of this module's node publish too: count from here.
     before = {t: doc['inputs_received'][t] for t in topics}
     client.publish_joints([f'j{i}' for i in range(1_000_000)], [0.0] * 1_000_000)
+    # 2.2 MiB, twice the cap and ten times the marker count cap (100 000 markers would only
+    # cost this process 6 s of CPU to build and serialize).
     client.publish_markers(*[Marker(ns='flood', id=i, type=Marker.CUBE)
-                             for i in range(100_000)])
+                             for i in range(10_000)])
     warnings: list[str] = []
     for _ in range(30):
         response, doc = client.suggest()
@@ -212,7 +218,7 @@ def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
     pid = node_process.process.pid
     # No posture cap: the run lasts its whole budget, so the kill lands inside it.
     budget = 8.0
-    assert client.set_parameters(time_budget=budget)[0].successful
+    assert all(r.successful for r in client.set_parameters(time_budget=budget, max_postures=0))
     try:
         wait_until(lambda: len(worker_processes(pid)) == 1, 20.0, 'the worker process')
         [victim] = worker_processes(pid)
@@ -239,7 +245,7 @@ def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
         assert len(workers) == 1 and workers != [victim], 'the pool is full again'
         print(f'request with a killed worker answered in {took:.2f} s (budget {budget} s)')
     finally:
-        results = client.set_parameters(time_budget=BUDGET_S, max_postures=0)
+        results = client.set_parameters(time_budget=BUDGET_S, max_postures=MAX_POSTURES)
         assert all(r.successful for r in results)
 
 
@@ -247,8 +253,10 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
     count = 8
     context = node_process.context
     nodes = [rclpy.create_node(f'crowd_{i}', context=context) for i in range(count)]
-    # Long enough that every busy answer is back before the one request ends, even under load.
-    assert node_process.client.set_parameters(time_budget=3.0)[0].successful
+    # Long enough that every busy answer is back before the one request ends, even under load
+    # (no posture cap: the budget ends it).
+    assert all(r.successful for r in node_process.client.set_parameters(time_budget=3.0,
+                                                                         max_postures=0))
     try:
         callers = [n.create_client(Trigger, '/proc/posture_suggester/suggest_postures')
                    for n in nodes]
@@ -287,4 +295,5 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
         for n in nodes:
             node_process.executor.remove_node(n)
             n.destroy_node()
-        assert node_process.client.set_parameters(time_budget=BUDGET_S)[0].successful
+        assert all(r.successful for r in node_process.client.set_parameters(
+            time_budget=BUDGET_S, max_postures=MAX_POSTURES))

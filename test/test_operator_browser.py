@@ -171,9 +171,14 @@ def test_pick_a_suggestion_with_the_keyboard_select_it_and_ask_for_more_like_it(
     wait_until(lambda: system.selected.count() >= 2, 15.0, 'a second selection')
     assert list(system.selected.last().position) == list(shown.positions)
 
-    page.wait_for_timeout(1500)  # let the software renderer draw the posture
-    screenshot = page.screenshot(path=str(tmp_path / 'operator.png'))
-    assert robot_pixels(screenshot) > 1500, 'the robot is not drawn'
+    # The software renderer draws the posture within a frame or two: look until it shows.
+    screenshots: list[bytes] = []
+
+    def robot_drawn() -> bool:
+        screenshots.append(page.screenshot(path=str(tmp_path / 'operator.png')))
+        return robot_pixels(screenshots[-1]) > 1500
+
+    wait_until(robot_drawn, 15.0, 'the robot drawn (more than 1500 red pixels)')
 
     # More like this: the next run's centre is the posture on screen.
     page.get_by_role('button', name='More like this').click()
