@@ -39,10 +39,18 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy mpm_ros
 
+# The tests on every core (pytest-xdist: each worker reserves its own ROS domain, see
+# test/conftest.py). worksteal gives each worker a contiguous share of the tests, so most
+# module fixtures are built once, and moves tests to a worker that runs dry. The slowest tests
+# are listed at the end, to keep an eye on them.
+PYTEST_WORKERS ?= auto
 pytest: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist worksteal --durations=15
 
-test: lint typecheck pytest
+# mypy runs beside the tests (without its cache, on a fresh clone, it takes about 20 s of CPU);
+# its one line of verdict may land among pytest's dots.
+test: lint
+	$(MAKE) --no-print-directory -j2 typecheck pytest
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .mypy_cache .ruff_cache

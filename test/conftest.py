@@ -2,7 +2,12 @@
 
 Set before any test module imports rclpy, and inherited by every node the tests start in a
 subprocess (they pass ``dict(os.environ, ...)``), so concurrent test runs on one machine never
-discover each other's nodes.
+discover each other's nodes. Under pytest-xdist (``make test`` runs ``-n auto``) every worker
+is a session of its own and reserves its own domain here, so tests running at the same time in
+two workers never see each other's nodes either (the namespaces of one module's nodes only
+keep them apart within a worker). Nothing else is shared between workers: the operator pages
+listen on a free port (``port:=0``), files go to ``tmp_path``, and each worker builds its own
+module fixtures (a :class:`~mpm_ros.core.search.Search` and its pool, a node, a cluster).
 """
 
 from contextlib import ExitStack
@@ -19,7 +24,11 @@ _reservation = ExitStack()
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Reserve a ROS domain for the whole session and point logs at a writable directory."""
+    """Reserve a ROS domain for this session (this xdist worker) and point logs at a scratch.
+
+    The domain_coordinator reservation is a bound port per domain id, so two processes never
+    hold the same id: the xdist controller's (which runs no test) and each worker's differ.
+    """
     # The reservation is a bound local TCP port: held until the session ends.
     _reservation.enter_context(private_domain(required=True))
     os.environ.pop('ROS_STATIC_PEERS', None)
