@@ -43,9 +43,14 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     _reservation.close()
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture(scope='session')
 def search():
-    """One search (and its worker pool) per test module, closed after it."""
+    """One search for the session (per xdist worker): its problems and worker pool are shared.
+
+    Building the default robot's problem and spawning a worker (imports, the problem again)
+    cost about 2 s of CPU; the tests that use this fixture only run searches on it. A test that
+    kills workers or needs a pool of its own makes its own :class:`Search`.
+    """
     instance = Search()
     yield instance
     instance.close()
