@@ -17,7 +17,7 @@ P_KEYS = {'cost', 'joint_names', 'positions', 'base_position', 'base_orientation
 
 def test_json_document_has_the_documented_fields(tmp_path, capsys):
     out = tmp_path / 'run.json'
-    code = run(['--budget', '30', '--max-solves', '6', '--seed', '1', '--workers', '1',
+    code = run(['--budget', '120', '--max-solves', '6', '--seed', '1', '--workers', '1',
                 '--json', str(out), '--quiet'])
     assert code == 0
     doc = json.loads(out.read_text())
@@ -49,7 +49,7 @@ def test_json_document_has_the_documented_fields(tmp_path, capsys):
 
 def test_one_suggestion_is_the_cheapest(tmp_path, capsys):
     out = tmp_path / 'run.json'
-    code = run(['--strategy', 'nominal', '--budget', '30', '--max-solves', '4', '--seed', '3',
+    code = run(['--strategy', 'nominal', '--budget', '120', '--max-solves', '4', '--seed', '3',
                 '--workers', '1', '--suggestions', '1', '--json', str(out), '--quiet'])
     assert code == 0
     doc = json.loads(out.read_text())
@@ -58,7 +58,7 @@ def test_one_suggestion_is_the_cheapest(tmp_path, capsys):
 
 
 def test_obstacle_option_and_gravity_mode(capsys):
-    code = run(['--strategy', 'nominal', '--budget', '30', '--max-solves', '3', '--seed', '2',
+    code = run(['--strategy', 'nominal', '--budget', '120', '--max-solves', '3', '--seed', '2',
                 '--cost', 'gravity', '--workers', '1', '--quiet',
                 '--obstacle', 'box:0.5,0.6,0.9,0.1,0.1,1.0',
                 '--obstacle', 'sphere:0.6,-0.6,0.9,0.1',

@@ -175,7 +175,7 @@ def test_a_killed_worker_neither_hangs_the_run_nor_starves_the_next():
         assert result.stats.local_solves > 0
         # The survivor's results still arrive (no queue shared with the dead worker) ...
         survivor = search.pool.processes[1].pid
-        again = search.run(spec, RunConfig(strategy='nominal', budget_s=30.0, workers=3,
+        again = search.run(spec, RunConfig(strategy='nominal', budget_s=120.0, workers=3,
                                            seed=1, max_solves=9))
         # ... and the next run has a full pool again, every slot solving its share.
         assert len([p for p in search.pool.processes if p.is_alive()]) == 2

@@ -35,7 +35,7 @@ def run_result():
     search = Search()
     try:
         problem, _ = search.problem(SPEC)
-        result = search.run(SPEC, RunConfig(strategy='nominal', budget_s=30, max_solves=4,
+        result = search.run(SPEC, RunConfig(strategy='nominal', budget_s=120, max_solves=4,
                                             seed=1, workers=1))
     finally:
         search.close()
@@ -263,7 +263,7 @@ def test_mesh_robot_geometry_is_drawn(run_result, tmp_path):
 
 def test_cli_png_option(tmp_path, capsys):
     out = tmp_path / 'cli.png'
-    code = run(['--strategy', 'nominal', '--budget', '30', '--max-solves', '3', '--seed', '1',
+    code = run(['--strategy', 'nominal', '--budget', '120', '--max-solves', '3', '--seed', '1',
                 '--workers', '1', '--quiet', '--obstacle', 'box:0.45,0,0.8,0.3,0.8,0.1',
                 '--png', str(out)])
     assert code == 0

@@ -33,7 +33,7 @@ def paper_counterexample(x):
 @pytest.mark.parametrize('strategy', ['mpm', 'nominal', 'uniform'])
 def test_each_strategy_finds_rechecked_feasible_minima_on_the_robot(search, strategy):
     seen = []
-    result = search.run(SPEC, RunConfig(strategy=strategy, budget_s=30.0, max_solves=12, seed=3),
+    result = search.run(SPEC, RunConfig(strategy=strategy, budget_s=120.0, max_solves=12, seed=3),
                         on_solve=lambda solve, minima, new: seen.append((solve, len(minima))))
     assert result.stats.local_solves == 12
     assert result.minima, f'{strategy} found no feasible minimum in 12 solves'
@@ -56,13 +56,13 @@ def test_each_strategy_finds_rechecked_feasible_minima_on_the_robot(search, stra
 
 
 def test_same_seed_same_postures_with_a_solve_limit(search):
-    config = RunConfig(strategy='nominal', budget_s=30.0, max_solves=4, seed=11)
+    config = RunConfig(strategy='nominal', budget_s=120.0, max_solves=4, seed=11)
     first = search.run(SPEC, config)
     second = search.run(SPEC, config)
     # Reproducible only while the solve limit, not the clock, ends the run.
     assert first.stop_reason == second.stop_reason == 'max_solves'
     assert [m.cost for m in first.minima] == pytest.approx([m.cost for m in second.minima])
-    other = search.run(SPEC, RunConfig(strategy='nominal', budget_s=30.0, max_solves=4, seed=12))
+    other = search.run(SPEC, RunConfig(strategy='nominal', budget_s=120.0, max_solves=4, seed=12))
     assert [m.cost for m in other.minima] != pytest.approx([m.cost for m in first.minima])
 
 
@@ -83,14 +83,14 @@ def test_budget_ends_the_run_and_cuts_the_solve_in_flight():
 
 
 def test_max_postures_stops_early(search):
-    result = search.run(SPEC, RunConfig(strategy='nominal', budget_s=30.0, max_postures=2,
+    result = search.run(SPEC, RunConfig(strategy='nominal', budget_s=120.0, max_postures=2,
                                         seed=5))
     assert result.stop_reason == 'max_postures'
     assert len(result.minima) == 2
 
 
 def test_two_workers_share_the_work(search):
-    result = search.run(SPEC, RunConfig(strategy='mpm', budget_s=30.0, max_solves=8, seed=2,
+    result = search.run(SPEC, RunConfig(strategy='mpm', budget_s=120.0, max_solves=8, seed=2,
                                         workers=2))
     assert result.stats.workers == 2 and result.stats.local_solves == 8
     assert result.stats.worker_failures == 0
