@@ -20,7 +20,7 @@ import mpm_ros.core
 PACKAGE = Path(mpm_ros.__file__).parent
 # The packages the core must not import: the forbidden list of the contract in .importlinter.
 CONTRACTS = configparser.ConfigParser()
-CONTRACTS.read(PACKAGE.parent / '.importlinter')
+CONTRACTS.read(Path(__file__).parents[1] / '.importlinter')
 BLOCKED = tuple(CONTRACTS['importlinter:contract:plain-core']['forbidden_modules'].split())
 
 # Imports every core module with BLOCKED made unimportable; prints what got imported.
