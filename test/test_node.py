@@ -44,7 +44,7 @@ from mpm_ros.ros.node import PostureSuggester
 BUDGET_S = 2.0
 # Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default). A request ends
 # at its first posture: most tests only need the node to answer; the few that need the budget
-# to end the run (anytime messages, cancel, the status) lift the cap (max_postures 0).
+# to end the run (cancel, the status) lift the cap (max_postures 0).
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 1,
              'strategy': 'mpm', 'cost': 'contact', 'sigma_deg': 0.0, 'marker_postures': 10,
              'marker_spacing': 1.5, 'suggestions': 8, 'suggestion_cost_factor': 2.0}
@@ -252,7 +252,9 @@ def test_late_joiner_receives_the_last_result(ros):
 
 def test_postures_republished_as_minima_arrive(ros):
     client = ros.client
-    assert all(r.successful for r in client.set_parameters(time_budget=2.0, max_postures=0))
+    # Two postures, however long they take: the first is published on its own, then both.
+    assert all(r.successful for r in client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                           max_postures=2))
     markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
     before = client.postures.count()
     response, doc = client.suggest()
