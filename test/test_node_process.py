@@ -226,7 +226,9 @@ def test_a_worker_killed_mid_request_costs_only_its_share(node_process):
         started = time.monotonic()
         future = client.call_async('suggest')
         # The maximization takes up to half the budget; the worker solves after it.
-        wait_until(lambda: client.postures.count() > before, 20.0, 'a first posture')
+        # A posture, not merely a message: the final one of a run that found none is empty.
+        wait_until(lambda: client.postures.count() > before
+                   and len(client.postures.last().points) > 0, 20.0, 'a first posture')
         time.sleep(max(0.0, started + 0.5 * budget - time.monotonic()))
         assert not future.done(), 'the run ended before the worker was killed: nothing tested'
         os.kill(victim, signal.SIGKILL)
