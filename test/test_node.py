@@ -44,8 +44,10 @@ from mpm_ros.ros.node import LOAD_TIMEOUT_S, PostureSuggester
 # Tests that need postures do not rely on it: they ask for LONG_BUDGET_S capped by
 # max_postures (done in about a second here, and on a much slower machine still well inside).
 BUDGET_S = 2.0
-# Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default).
-OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
+# Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default). A request ends
+# at its first posture: most tests only need the node to answer; the few that need the budget
+# to end the run (cancel, the status) lift the cap (max_postures 0).
+OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 1,
              'strategy': 'mpm', 'cost': 'contact', 'sigma_deg': 0.0, 'marker_postures': 10,
              'marker_spacing': 1.5, 'suggestions': 8, 'suggestion_cost_factor': 2.0}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
@@ -252,9 +254,9 @@ def test_late_joiner_receives_the_last_result(ros):
 
 def test_postures_republished_as_minima_arrive(ros):
     client = ros.client
-    # Postures whatever the machine's load (a 2 s budget found none twice at a load of 7).
-    results = client.set_parameters(time_budget=LONG_BUDGET_S, max_postures=3)
-    assert all(r.successful for r in results), [r.reason for r in results]
+    # Two postures, however long they take: the first is published on its own, then both.
+    assert all(r.successful for r in client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                           max_postures=2))
     markers = Collector(client.node, MarkerArray, '/posture_suggester/posture_markers')
     before = client.postures.count()
     response, doc = client.suggest()
@@ -277,7 +279,7 @@ def test_postures_republished_as_minima_arrive(ros):
 
 def test_second_call_is_busy_and_cancel_returns_what_was_found(ros):
     client = ros.client
-    assert client.set_parameters(time_budget=60.0)[0].successful
+    assert all(r.successful for r in client.set_parameters(time_budget=60.0, max_postures=0))
     before = client.postures.count()
     started = time.monotonic()
     first = client.call_async('suggest')
@@ -762,6 +764,7 @@ def test_bad_explore_from_is_refused_and_the_centre_kept(ros, names, positions, 
 
 def test_status_reports_progress_then_the_outcome(ros):
     status = Collector(ros.client.node, String, '/posture_suggester/status')
+    assert ros.client.set_parameters(max_postures=0)[0].successful
     status.wait(1)
     before = status.count()
     response, doc = ros.client.suggest()
