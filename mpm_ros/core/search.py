@@ -603,6 +603,9 @@ class Search:
         if maximum_certificate is not None and not maximum_certificate.certified:
             run.warnings.append(f'the local maximum is not certified: '
                                 f'{maximum_certificate.reason}')
+        elif local_maximum is not None and local_maximum.status == 'deadline':
+            run.warnings.append('the maximization was cut by the budget (or a cancel) before '
+                                'it converged: no certified local maximum')
         minima = run.minima.sorted()
         tally = run.tally
         stats = RunStats(

@@ -131,6 +131,10 @@ class MaxSigmaMin:
         maximum = solver.solve(origin, 'maximize', deadline=deadline, should_stop=should_stop)
         if not np.all(np.isfinite(maximum.x)):
             return origin, maximum, None
+        if maximum.status == 'deadline':
+            # Cut by the budget (or a cancel): not a maximum, and no time left to certify it
+            # (the certificate's differences cost dozens of linearizations).
+            return maximum.x, maximum, None
         return maximum.x, maximum, certify(problem, maximum.x, 'maximize',
                                            hint=maximum.linearization)
 
