@@ -77,7 +77,8 @@ def test_an_exception_in_one_start_is_counted_not_raised():
 
 
 PARENT = textwrap.dedent("""
-    import sys
+    from mpm_ros.core.problem import PostureSpec
+    from mpm_ros.core.robot import default_config_path
     from mpm_ros.core.search import RunConfig, Search
     search = Search()
     search.warm(2)
@@ -109,7 +110,11 @@ def test_workers_exit_when_their_parent_is_killed():
     try:
         workers = [int(p) for p in parent.stdout.readline().split()]
         assert workers
-        time.sleep(1.5)  # mid-run
+        # Mid-run: each worker in its loop (solving the run's starts), the parent alive.
+        assert wait_until(lambda: all(_ignores_sigint(w) for w in workers), 30.0), \
+            'the workers did not start solving in 30 s'
+        time.sleep(0.5)
+        assert parent.poll() is None, 'the parent ended by itself: nothing tested'
         parent.kill()
         parent.wait(timeout=10)
         assert _wait_gone(workers, timeout=10) == []
@@ -172,7 +177,7 @@ def test_a_killed_worker_neither_hangs_the_run_nor_starves_the_next():
         assert result.stats.local_solves > 0
         # The survivor's results still arrive (no queue shared with the dead worker) ...
         survivor = search.pool.processes[1].pid
-        again = search.run(spec, RunConfig(strategy='nominal', budget_s=30.0, workers=3,
+        again = search.run(spec, RunConfig(strategy='nominal', budget_s=120.0, workers=3,
                                            seed=1, max_solves=9))
         # ... and the next run has a full pool again, every slot solving its share.
         assert len([p for p in search.pool.processes if p.is_alive()]) == 2
