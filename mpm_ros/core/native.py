@@ -18,22 +18,19 @@ The wrench QP of the contact cost is solved by the kernel's own dual active-set 
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
+import pinocchio as pin  # also loads the libraries the extension links against
 
 from mpm_ros.core.linearization import Evaluation, Linearization
-from mpm_ros.core.terms.collisions import PairState, Pieces
+from mpm_ros.core.terms.collisions import Collisions, PairState, Pieces
 from mpm_ros.core.terms.static_torque import TorqueState
 from mpm_ros.core.types import FloatArray
 
-if TYPE_CHECKING:  # the problem builds its engine
-    from mpm_ros.core.problem import PostureProblem
-
 try:
-    import pinocchio  # noqa: F401  (loads the libraries the extension links against)
-
     from mpm_ros.core import _native  # type: ignore[attr-defined]
     IMPORT_ERROR = ''
 except ImportError as exc:  # pragma: no cover - exercised where the extension is not built
@@ -42,6 +39,13 @@ except ImportError as exc:  # pragma: no cover - exercised where the extension i
 
 Engine = Literal['auto', 'native', 'python']
 ENGINES: tuple[Engine, ...] = ('auto', 'native', 'python')
+
+
+class KernelTerm(Protocol):
+    """A term of the problem that the kernel computes: it hands over its own set-up."""
+
+    def kernel_config(self) -> dict[str, object]:
+        """The term's arrays and numbers, by the names the kernel reads."""
 
 
 def available() -> bool:
@@ -82,8 +86,12 @@ def _ints(values: Any) -> Any:
 class NativeEngine:
     """The compiled evaluation, linearization and projection of one posture problem."""
 
-    def __init__(self, problem: PostureProblem) -> None:
-        """Hand the problem's model, geometry and terms' set-up to a C++ kernel.
+    def __init__(self, model: pin.Model, collisions: Collisions,
+                 terms: Sequence[KernelTerm], settings: Mapping[str, object]) -> None:
+        """Hand the model, the collision queries and the terms' set-up to a C++ kernel.
+
+        ``terms``: the problem's terms, each giving its ``kernel_config``; ``settings``: the
+        rest the kernel needs (``cost_scale``, the joint bounds ``lower`` and ``upper``).
 
         Raises:
             RuntimeError: the extension is not built (``IMPORT_ERROR`` says why).
@@ -91,15 +99,12 @@ class NativeEngine:
         """
         if _native is None:
             raise RuntimeError(f'the compiled kernel is not available: {IMPORT_ERROR}')
-        config: dict[str, object] = {'cost_scale': problem.cost_scale,
-                                     'lower': problem.lower, 'upper': problem.upper}
-        for term in (problem.static_torque, problem.collisions, problem.support,
-                     problem.closeness, problem.feet):
+        config: dict[str, object] = dict(settings)
+        for term in (collisions, *terms):
             config.update(term.kernel_config())
-        collisions = problem.collisions
-        self._kernel = _native.PostureKernel(problem.model, collisions.geom_model,
+        self._kernel = _native.PostureKernel(model, collisions.geom_model,
                                              collisions.query_data, config)
-        self._com_keys = -1 - np.arange(problem.support.dim)
+        self._com_keys = -1 - np.arange(np.asarray(config['com_offsets']).size)
 
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x (:meth:`PostureProblem.evaluate`)."""

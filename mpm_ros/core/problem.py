@@ -233,8 +233,11 @@ class PostureProblem:
             infeasibility_price=self.cost_scale / (INFEASIBILITY_SHARE * weight) ** 2)
         self.closeness = NominalCloseness(self.nominal_q, s.nominal_weight)
         self._com_keys = -1 - np.arange(self.support.dim)
-        self.native = NativeEngine(self) if s.engine == 'native' or (
-            s.engine == 'auto' and available()) else None
+        self.native = NativeEngine(
+            self.model, self.collisions,
+            (self.static_torque, self.support, self.closeness, self.feet),
+            {'cost_scale': self.cost_scale, 'lower': self.lower, 'upper': self.upper},
+        ) if s.engine == 'native' or (s.engine == 'auto' and available()) else None
         self._check_nominal(nominal)
         self._gradient_scale = max(1.0, float(np.linalg.norm(
             self.linearize(self.evaluate(self.nominal_q), False).gradient)))

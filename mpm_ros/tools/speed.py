@@ -31,31 +31,10 @@ import subprocess
 import sys
 from typing import Any
 
-from mpm_ros.core.obstacles import Obstacle
-from mpm_ros.core.problem import PostureSpec
-from mpm_ros.core.robot import default_config_path
 from mpm_ros.core.search import Search
-from mpm_ros.core.sqp import SqpSettings
 from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
 from mpm_ros.tools import iteration_costs, speed_child
-
-# S2 (paper section IV): a bar in front of the robot at chest height.
-BAR = Obstacle('bar', 'box', (0.1, 1.0, 0.1), position=(0.45, 0.0, 1.1))
-SCENARIOS = ('S1', 'S2')
-# The local solvers compared: the two of --local-solver, and the SQP's alternatives (its QPs by
-# OSQP instead of DAQP; the Gauss–Newton model of the cost instead of BFGS on the Lagrangian).
-SOLVERS: dict[str, tuple[str, SqpSettings]] = {
-    'sqp': ('sqp', SqpSettings()),
-    'slsqp': ('slsqp', SqpSettings()),
-    'sqp-osqp': ('sqp', SqpSettings(qp_solver='osqp')),
-    'sqp-gauss-newton': ('sqp', SqpSettings(hessian='gauss-newton')),
-}
-
-
-def scenario_spec(name: str) -> PostureSpec:
-    """S1 (no obstacle) or S2 (the bar) on the default robot."""
-    obstacles = (BAR,) if name == 'S2' else ()
-    return PostureSpec(str(default_config_path()), obstacles=obstacles)
+from mpm_ros.tools.speed_child import SCENARIOS, SOLVERS, scenario_spec
 
 
 def _median(rows: Sequence[dict[str, Any]], key: str) -> float:
@@ -105,7 +84,8 @@ class ChildEngine:
         self.name = name
         env = dict(os.environ, PYTHONPATH=str(tree))
         self._process = subprocess.Popen(
-            [sys.executable, str(Path(speed_child.__file__).resolve()), ], env=env,
+            # -P: run by path without its folder first on sys.path (tools/ is no package root)
+            [sys.executable, '-P', str(Path(speed_child.__file__).resolve())], env=env,
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
     def request(self, job: dict[str, Any]) -> dict[str, Any]:

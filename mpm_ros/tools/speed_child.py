@@ -4,9 +4,10 @@
 (``git archive <commit> | tar -x -C DIR``): each engine runs in a child process of the same
 interpreter and venv, started as ``python speed_child.py`` with ``PYTHONPATH`` set to its tree
 (``DIR`` for the baseline, this checkout's for the current engine), reading one JSON request per
-line on stdin and answering one JSON row per line on stdout. It imports only what both trees
-have (``mpm_ros.core.search``, ``mpm_ros.tools.speed``'s scenarios and solvers), so any engine
-since the project's speed table (commit 6b8cd8b) can be measured against any later one.
+line on stdin and answering one JSON row per line on stdout. The scenarios and the solvers'
+settings are defined here, from what every tree's core has (``PostureSpec``, ``Obstacle``,
+``SqpSettings``, ``RunConfig``), so any engine since the project's speed table (commit 6b8cd8b)
+can be measured against any later one, on the same problems.
 """
 
 from __future__ import annotations
@@ -16,6 +17,30 @@ import statistics
 import sys
 import time
 from typing import Any
+
+from mpm_ros.core.obstacles import Obstacle
+from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.robot import default_config_path
+from mpm_ros.core.sqp import SqpSettings
+
+# S2 (paper section IV): a bar in front of the robot at chest height.
+BAR = Obstacle('bar', 'box', (0.1, 1.0, 0.1), position=(0.45, 0.0, 1.1))
+SCENARIOS = ('S1', 'S2')
+# The local solvers compared: the two of --local-solver, and the SQP's alternatives (its QPs by
+# OSQP instead of DAQP; the Gauss–Newton model of the cost instead of BFGS on the Lagrangian),
+# each with the settings of the tree that runs it.
+SOLVERS: dict[str, tuple[str, SqpSettings]] = {
+    'sqp': ('sqp', SqpSettings()),
+    'slsqp': ('slsqp', SqpSettings()),
+    'sqp-osqp': ('sqp', SqpSettings(qp_solver='osqp')),
+    'sqp-gauss-newton': ('sqp', SqpSettings(hessian='gauss-newton')),
+}
+
+
+def scenario_spec(name: str) -> PostureSpec:
+    """S1 (no obstacle) or S2 (the bar) on the default robot."""
+    obstacles = (BAR,) if name == 'S2' else ()
+    return PostureSpec(str(default_config_path()), obstacles=obstacles)
 
 
 def machine_probe() -> float:
@@ -28,7 +53,6 @@ def machine_probe() -> float:
 def run_job(search: Any, job: dict[str, Any]) -> dict[str, Any]:
     """Run one search of ``job`` (scenario, strategy, solver, seed, budget_s) and report it."""
     from mpm_ros.core.search import RunConfig
-    from mpm_ros.tools.speed import SOLVERS, scenario_spec
 
     spec = scenario_spec(job['scenario'])
     search.problem(spec)  # built before the clock starts, as a warm node has it
@@ -54,8 +78,6 @@ def run_job(search: Any, job: dict[str, Any]) -> dict[str, Any]:
 
 def main() -> None:
     """Serve run requests from stdin until it closes."""
-    if sys.path and sys.path[0].endswith('tools'):
-        sys.path.pop(0)  # run by path: this folder is not a package root
     from mpm_ros.core.search import Search
 
     search = Search()
