@@ -296,6 +296,11 @@ def _well_conditioned(B: FloatArray, floor: float, condition: float = 1e8) -> Fl
     return np.asarray((vectors * np.maximum(values, lowest)) @ vectors.T)
 
 
+def _largest(values: FloatArray) -> float:
+    """max(values), 0 for none (the method, not np.max's slower wrapper: a hot path)."""
+    return float(values.max()) if values.size else 0.0
+
+
 def group_model(lin: Linearization, rows: FloatArray) -> dict[int, float]:
     """Each group's model value: the largest of its rows (pieces)."""
     order = np.argsort(lin.ineq_groups, kind='stable')
@@ -483,8 +488,8 @@ class SqpSolver:
         if not relaxed:
             # Powell's rule; an elastic QP's multipliers are its slack price, not the
             # problem's, and would feed back into that price.
-            largest = float(np.max(np.abs(solution.eq_multipliers), initial=0.0))
-            largest = max(largest, float(np.max(solution.ineq_multipliers, initial=0.0)))
+            largest = max(_largest(np.abs(solution.eq_multipliers)),
+                          _largest(solution.ineq_multipliers))
             target = s.penalty_margin * largest
             it.penalty = max(target, s.penalty_memory * it.penalty
                              + (1.0 - s.penalty_memory) * target)
@@ -507,7 +512,7 @@ class SqpSolver:
     def _update_box(self, it: _Iterate, d: FloatArray, search: _Search) -> None:
         """The step box follows the line search: what was accepted is where the model holds."""
         s = self.settings
-        longest = float(np.max(np.abs(d), initial=0.0))
+        longest = _largest(np.abs(d))
         if search.accepted is not None and search.alpha >= 1.0 and \
                 longest >= s.box_full_fraction * it.box:
             it.box = min(s.max_step, s.box_growth * it.box)
@@ -543,8 +548,8 @@ class SqpSolver:
                      sign: float) -> None:
         """Damped BFGS on the Lagrangian's gradient change, the QP's multipliers held fixed."""
         s, lin = self.settings, it.lin
-        row_mu = {int(k): float(m) for k, m in zip(lin.ineq_keys, solution.ineq_multipliers)
-                  if m > 0.0}
+        held = solution.ineq_multipliers > 0.0
+        row_mu = dict(zip(lin.ineq_keys[held].tolist(), solution.ineq_multipliers[held].tolist()))
         y = lagrangian_gradient(new_lin, sign, solution.eq_multipliers, row_mu) - \
             lagrangian_gradient(lin, sign, solution.eq_multipliers, row_mu)
         bfgs = damped_bfgs(it.bfgs, self.problem.difference(lin.x, new_lin.x), y,
@@ -560,7 +565,7 @@ class SqpSolver:
             ((d <= qp.lower + 1e-12) & (qp.lower > step_lower))
         residual = sign * lin.gradient + lin.eq_jacobian.T @ solution.eq_multipliers + \
             lin.ineq_jacobian.T @ solution.ineq_multipliers + np.where(at_box, 0.0, w)
-        return float(np.linalg.norm(residual))
+        return math.sqrt(float(residual @ residual))
 
     def _merit(self, ev: Evaluation, sign: float, penalty: float) -> float:
         if not ev.finite:
@@ -605,9 +610,11 @@ class SqpSolver:
     def _second_order_correction(self, step: _Step, trial: Evaluation,
                                  penalty: float) -> FloatArray | None:
         """The QP again, every row of a group shifted by the group's model error at the trial."""
-        truth = dict(zip((int(k) for k in trial.group_keys), trial.group_values))
+        truth = dict(zip(trial.group_keys.tolist(), trial.group_values.tolist()))
         shift = {k: truth[k] - v for k, v in step.model_groups.items() if k in truth}
-        offsets = np.array([shift.get(int(k), 0.0) for k in step.lin.ineq_groups])
+        groups = step.lin.ineq_groups.tolist()
+        offsets = np.fromiter((shift.get(k, 0.0) for k in groups), dtype=float,
+                              count=len(groups))
         qp = step.qp
         corrected = QpProblem(qp.P, qp.c, qp.A_eq, qp.b_eq, qp.A_in, qp.b_in - offsets,
                               qp.lower, qp.upper)
