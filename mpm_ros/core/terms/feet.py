@@ -42,6 +42,10 @@ class FeetPoses:
         self.frames = tuple(frames)
         self.targets = tuple(targets)
 
+    def kernel_config(self) -> dict[str, object]:
+        """What the compiled kernel (:mod:`mpm_ros.core.native`) needs: frames and targets."""
+        return {'foot_frames': list(self.frames), 'foot_targets': list(self.targets)}
+
     @property
     def dim(self) -> int:
         """Six rows per foot."""
@@ -102,9 +106,16 @@ class FeetProjection:
         self.feet = feet
         self._bounds = bounds
         self._integrate = integrate
-        self._data = model.createData()
+        self._scratch: pin.Data | None = None
         self._chord_jacobian: FloatArray | None = None
         self._chord_inverses: dict[bytes, FloatArray | None] = {}
+
+    @property
+    def _data(self) -> pin.Data:
+        """Scratch data, made on first use (about 2 MB; the compiled kernel projects itself)."""
+        if self._scratch is None:
+            self._scratch = self.model.createData()
+        return self._scratch
 
     def project(self, x: FloatArray,
                 near: FloatArray | None = None) -> FloatArray | None:
