@@ -11,10 +11,15 @@ balanced arm's yaw joints are free); projecting those directions out counts such
 instead of once per sample of it. A minimum with no flat direction is *isolated*. ε_f is the
 problem's cost resolution (costs closer than that are equal: 1e-6 of the robot's cost scale,
 about 0.02 (N·m)² for WAREC-1).
+
+A :class:`MinimaSet` can be told minima it must not keep (``excluded``: the chosen posture of a
+run that looks for its neighbours): a candidate that is the same as one of them by this rule is
+counted in ``returned`` and left out.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -75,14 +80,24 @@ class MinimaSet:
     """The distinct minima found so far; a duplicate keeps the cheaper representative."""
 
     def __init__(self, threshold: float = DEFAULT_DISTINCT_THRESHOLD,
-                 cost_resolution: float = 1e-9) -> None:
-        """Start empty; ``threshold`` in compared-coordinate units (radians)."""
+                 cost_resolution: float = 1e-9, excluded: Sequence[Minimum] = ()) -> None:
+        """Start empty; ``threshold`` in compared-coordinate units (radians).
+
+        ``excluded``: minima never kept (module docstring); ``returned`` counts the candidates
+        that were one of them.
+        """
         self.threshold = threshold
         self.cost_resolution = cost_resolution
+        self.excluded = tuple(excluded)
+        self.returned = 0
         self._items: list[Minimum] = []
 
     def add(self, candidate: Minimum) -> bool:
-        """Insert; True when it is a new distinct minimum."""
+        """Insert; True when it is a new distinct minimum (never when it is an excluded one)."""
+        if any(same_minimum(e, candidate, self.threshold, self.cost_resolution)
+               for e in self.excluded):
+            self.returned += 1
+            return False
         for k, kept in enumerate(self._items):
             if same_minimum(kept, candidate, self.threshold, self.cost_resolution):
                 best = candidate if candidate.cost < kept.cost else kept

@@ -18,6 +18,14 @@ Max-σ-Min's maximization runs in this process when its arm is first chosen. Rep
 one worker, a run the solve limit ends before the budget does decides and solves the same way
 for the same seed. Not reproducible: with several workers (the choices depend on which solve
 comes back first) or when the budget cuts the run (the horizon is measured in seconds).
+
+A run around a chosen posture (``explore_from``) with ``explore_mode`` ``local`` (the default:
+"more like this") looks for that posture's neighbours, whatever the strategy: its starts are
+:class:`~mpm_ros.core.strategies.LocalSampling`'s around it, the chosen posture is certified
+first and every minimum that is it again (the distinctness rule of :mod:`mpm_ros.core.minima`)
+is left out (counted in ``RunStats.returned``), and ``RunResult.neighbourhood`` tells
+:func:`~mpm_ros.core.selection.select_minima` to suggest the nearest others. More starts in
+the budget (more workers, faster solves) find more of them, so the nearest come nearer.
 """
 
 from __future__ import annotations
@@ -35,14 +43,16 @@ from typing import Any
 import numpy as np
 
 from mpm_ros.core.allocator import PRIOR_SOLVE_S, Allocator
-from mpm_ros.core.certificate import Certificate
+from mpm_ros.core.certificate import Certificate, certify
 from mpm_ros.core.errors import ConfigError, InvalidInputError, choices_message
 from mpm_ros.core.minima import DEFAULT_DISTINCT_THRESHOLD, MinimaSet, Minimum
+from mpm_ros.core.selection import Neighbourhood
 from mpm_ros.core.sqp import SqpResult, SqpSettings
 from mpm_ros.core.strategies import (
     AUTO,
     LOCAL_SOLVERS,
     STRATEGIES,
+    LocalSampling,
     LocalSolve,
     LocalSolver,
     MaxSigmaMin,
@@ -69,6 +79,8 @@ STALLED_STATUSES = ('stalled', 'iteration_limit')
 AUTO_QUEUED = 2
 # Third entropy word of auto's draws (start i's own draws use (seed, i)).
 AUTO_STREAM = 0x6175746F
+# What a run around a chosen posture does: look for its neighbours, or run the strategy from it.
+EXPLORE_MODES: tuple[str, ...] = ('local', 'strategy')
 
 
 @dataclass(frozen=True)
@@ -94,8 +106,11 @@ class RunConfig:
         centre_solver: the local solver of Max-σ-Min's maximization (None: ``local_solver``);
             comparing local solvers on the same starts needs the same local maximum.
         explore_from: (name, radians) of a posture to look around instead of the nominal
-            (nominal sampling draws around it, Max-σ-Min maximizes from it); the nominal still
-            fixes the feet and the closeness term. Empty: the nominal.
+            ("more like this"); the nominal still fixes the feet and the closeness term.
+            Empty: the nominal.
+        explore_mode: what a run with ``explore_from`` does: 'local' looks for that posture's
+            neighbours whatever the strategy (module docstring); 'strategy' runs the strategy
+            from it (nominal sampling draws around it, Max-σ-Min maximizes from it).
 
     """
 
@@ -112,11 +127,14 @@ class RunConfig:
     local_solver: str = 'sqp'
     centre_solver: str | None = None
     explore_from: tuple[tuple[str, float], ...] = ()
+    explore_mode: str = 'local'
 
     def __post_init__(self) -> None:
         """Refuse impossible budgets, unknown strategies and solvers with a reason."""
         if self.strategy not in STRATEGIES:
             raise ConfigError(choices_message('strategy', self.strategy, STRATEGIES))
+        if self.explore_mode not in EXPLORE_MODES:
+            raise ConfigError(choices_message('explore mode', self.explore_mode, EXPLORE_MODES))
         for solver in (self.local_solver, self.centre_solver or self.local_solver):
             if solver not in LOCAL_SOLVERS:
                 raise ConfigError(choices_message('local solver', solver, LOCAL_SOLVERS))
@@ -143,10 +161,17 @@ class RunConfig:
             raise ConfigError('distinct_threshold must be > 0')
 
     @property
+    def local(self) -> bool:
+        """The run looks for the neighbours of ``explore_from`` (``explore_mode`` 'local')."""
+        return bool(self.explore_from) and self.explore_mode == 'local'
+
+    @property
     def effective_sigma(self) -> float:
         """σ in radians."""
         if self.sigma is not None:
             return self.sigma
+        if self.local:
+            return math.radians(LocalSampling.default_sigma_deg)
         if self.strategy == AUTO:  # auto reports its nominal arm's σ
             return math.radians(NominalSampling.default_sigma_deg)
         return math.radians(strategy_named(self.strategy).default_sigma_deg)
@@ -178,6 +203,8 @@ class RunStats:
         workers: processes that solved.
         arm_solves: auto only: starts handed out per arm, (name, count) in
             :data:`~mpm_ros.core.allocator.ARMS` order (empty for the other strategies).
+        returned: a local run only: certified solves that came back to the chosen posture
+            (left out of the minima).
 
     """
 
@@ -196,11 +223,17 @@ class RunStats:
     certified: int = 0
     saddles_escaped: int = 0
     arm_solves: tuple[tuple[str, int], ...] = ()
+    returned: int = 0
 
 
 @dataclass(frozen=True)
 class RunResult:
-    """Outcome of a run: distinct feasible minima sorted by cost, and what it took."""
+    """Outcome of a run: distinct feasible minima sorted by cost, and what it took.
+
+    ``strategy`` is 'local' for a run that looked for a chosen posture's neighbours;
+    ``neighbourhood`` is then that posture (else None), for
+    :func:`~mpm_ros.core.selection.select_minima`.
+    """
 
     strategy: str
     seed: int
@@ -214,6 +247,7 @@ class RunResult:
     maximum_certificate: Certificate | None = None
     explore_from: tuple[tuple[str, float], ...] = ()
     centre_x: FloatArray | None = None
+    neighbourhood: Neighbourhood | None = None
 
 
 ProgressCallback = Callable[[LocalSolve, tuple[Minimum, ...], bool], None]
@@ -449,7 +483,9 @@ class Search:
             problem.nominal_x
         seed = config.seed if config.seed is not None else \
             int(np.random.default_rng().integers(2 ** 62))
-        run = _Run(problem, MinimaSet(config.distinct_threshold, problem.cost_resolution),
+        neighbourhood, chosen = _chosen(problem, origin) if config.local else (None, None)
+        run = _Run(problem, MinimaSet(config.distinct_threshold, problem.cost_resolution,
+                                      excluded=(chosen,) if chosen is not None else ()),
                    on_solve, warnings=list(problem.warnings))
         workers = config.effective_workers
         if workers > 1 and not _picklable(spec):
@@ -468,7 +504,7 @@ class Search:
         _, centre_solver = self.problem(spec, config.centre_solver or config.local_solver,
                                         config.sqp)
         arm_solves: tuple[tuple[str, int], ...] = ()
-        if config.strategy == AUTO:
+        if config.strategy == AUTO and not config.local:
             auto = _Auto(run, spec, problem, centre_solver, config, origin, seed, t0, deadline,
                          workers, should_stop)
             stop_reason = auto.run(solver)
@@ -477,7 +513,7 @@ class Search:
             maximization_s = auto.maximization_s
             arm_solves = auto.allocator.solves()
         else:
-            strategy = strategy_named(config.strategy)
+            strategy = LocalSampling() if config.local else strategy_named(config.strategy)
             centre, local_maximum, maximum_certificate = strategy.centre(
                 problem, centre_solver, origin,
                 t0 + config.maximization_share * config.budget_s, should_stop)
@@ -504,13 +540,30 @@ class Search:
             maximization_s=maximization_s, dropped=tally.dropped,
             worker_failures=tally.worker_failures, workers=workers, stalled=tally.stalled,
             certified=tally.certified, saddles_escaped=tally.saddles_escaped,
-            arm_solves=arm_solves)
-        return RunResult(strategy=config.strategy, seed=seed, sigma=config.effective_sigma,
+            arm_solves=arm_solves, returned=run.minima.returned)
+        return RunResult(strategy=LocalSampling.name if config.local else config.strategy,
+                         seed=seed, sigma=config.effective_sigma,
                          minima=minima,
                          nominal_x=problem.nominal_x, local_maximum=local_maximum, stats=stats,
                          stop_reason=stop_reason, warnings=tuple(run.warnings),
                          maximum_certificate=maximum_certificate,
-                         explore_from=config.explore_from, centre_x=centre)
+                         explore_from=config.explore_from, centre_x=centre,
+                         neighbourhood=neighbourhood)
+
+
+def _chosen(problem: SearchProblem, x: FloatArray) -> tuple[Neighbourhood, Minimum | None]:
+    """The chosen posture of a local run, and itself as a minimum when it is a certified one."""
+    certificate = certify(problem, x)
+    cost = problem.cost(x)
+    coordinates = problem.coordinates(x)
+    neighbourhood = Neighbourhood(coordinates=coordinates, cost=cost,
+                                  certified=certificate.certified)
+    if not certificate.certified:
+        return neighbourhood, None
+    return neighbourhood, Minimum(x=x, coordinates=coordinates, cost=cost,
+                                  flat_directions=certificate.flat_directions, solve_index=-1,
+                                  kkt_residual=certificate.kkt_residual,
+                                  min_curvature=certificate.min_curvature)
 
 
 class _Auto:
@@ -667,5 +720,5 @@ def run_search(spec: ProblemSpec, config: RunConfig, on_solve: ProgressCallback 
         search.close()
 
 
-__all__ = ['MAX_BUDGET_S', 'ProgressCallback', 'RunConfig', 'RunResult', 'RunStats', 'Search',
-           'Tally', 'run_search']
+__all__ = ['EXPLORE_MODES', 'MAX_BUDGET_S', 'ProgressCallback', 'RunConfig', 'RunResult',
+           'RunStats', 'Search', 'Tally', 'run_search']

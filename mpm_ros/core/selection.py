@@ -26,8 +26,21 @@ With well-separated clusters (every cluster's diameter smaller than the distance
 two clusters) and k equal to their number, step 2 picks one posture per cluster and step 3 the
 cheapest of each. With fewer candidates than k, every candidate is suggested.
 
+**Neighbours** ("more like this", a run around a chosen posture: :class:`Neighbourhood`). The
+operator has chosen a posture and asks for others like it, so the rule changes:
+
+1. the candidates cost at most ``rule.cost_limit(c)`` where c is the *chosen* posture's cost
+   (cheaper than it, or within ``cost_factor`` times it, with :meth:`SelectionRule.for_neighbours`'
+   floor of the problem's cost resolution); the chosen posture itself is never one (the run left
+   out every minimum that is it again);
+2. the suggestions are the k candidates nearest to the chosen posture (Euclidean joint-space
+   distance, radians), nearest first (ties: the cheaper, then the earlier); each says how far
+   it is from the chosen one (``from_centre``) and from the nearest other suggestion. None may
+   qualify: then there are no suggestions.
+
 Pure numpy: no robot, no ROS. :func:`select_minima` applies the rule to
-:class:`~mpm_ros.core.minima.Minimum` objects, :func:`select_suggestions` to plain arrays.
+:class:`~mpm_ros.core.minima.Minimum` objects, :func:`select_suggestions` and
+:func:`select_neighbours` to plain arrays.
 """
 
 from __future__ import annotations
@@ -84,9 +97,36 @@ class SelectionRule:
         """The rule for postures: the floor is ``share`` of the nominal's cost ((N·m)²)."""
         return cls(k=k, cost_factor=cost_factor, cost_floor=share * max(float(nominal_cost), 0.0))
 
+    @classmethod
+    def for_neighbours(cls, cost_resolution: float, k: int = DEFAULT_SUGGESTIONS,
+                       cost_factor: float = DEFAULT_COST_FACTOR) -> SelectionRule:
+        """The rule for the neighbours of a chosen posture: within ``cost_factor`` times its cost.
+
+        The floor is the problem's cost resolution (costs closer than that are equal), so a
+        chosen posture of cost about zero still has a band.
+        """
+        return cls(k=k, cost_factor=cost_factor, cost_floor=max(float(cost_resolution), 0.0))
+
     def cost_limit(self, best: float) -> float:
-        """The highest candidate cost when the cheapest costs ``best``."""
+        """The highest candidate cost when the cheapest (or the chosen posture) costs ``best``."""
         return best + max((self.cost_factor - 1.0) * abs(best), self.cost_floor)
+
+
+@dataclass(frozen=True)
+class Neighbourhood:
+    """The chosen posture whose neighbours a run looks for.
+
+    Attributes:
+        coordinates: its compared coordinates (joint angles, radians).
+        cost: its cost (the band is measured from it).
+        certified: it is a certified minimum (then the run left out every minimum that is it
+            again).
+
+    """
+
+    coordinates: FloatArray
+    cost: float
+    certified: bool = False
 
 
 @dataclass(frozen=True)
@@ -99,6 +139,8 @@ class Suggestion:
         cell_size: how many candidates it stands for (itself included).
         nearest: joint-space distance to the nearest other suggestion, radians (inf when it is
             the only one).
+        from_centre: neighbours only: joint-space distance to the chosen posture, radians
+            (None otherwise).
 
     """
 
@@ -106,6 +148,7 @@ class Suggestion:
     cost: float
     cell_size: int
     nearest: float
+    from_centre: float | None = None
 
 
 def _checked(coordinates: FloatArray, costs: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -170,29 +213,75 @@ def select_suggestions(coordinates: FloatArray, costs: FloatArray,
         # cheapest candidate of all, which is always suggested).
         representatives.append((int(members[0]), members.size))
 
-    reps = np.array([r for r, _ in representatives])
-    rep_points = pts[reps]
-    gaps = np.linalg.norm(rep_points[:, None, :] - rep_points[None, :, :], axis=2)
-    np.fill_diagonal(gaps, np.inf)
+    gaps = _gaps(pts[np.array([r for r, _ in representatives])])
     out = [Suggestion(index=int(candidates[r]), cost=float(values[candidates[r]]),
-                      cell_size=int(size), nearest=float(gaps[i].min()))
+                      cell_size=int(size), nearest=float(gaps[i]))
            for i, (r, size) in enumerate(representatives)]
     return tuple(sorted(out, key=lambda s: (s.cost, s.index)))
 
 
-def select_minima(minima: Sequence[Minimum],
-                  rule: SelectionRule | None = None) -> tuple[Suggestion, ...]:
+def _gaps(points: FloatArray) -> FloatArray:
+    """Each point's distance to its nearest other one (inf when it is alone)."""
+    gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
+    np.fill_diagonal(gaps, np.inf)
+    return gaps.min(axis=1)
+
+
+def select_neighbours(coordinates: FloatArray, costs: FloatArray, around: Neighbourhood,
+                      rule: SelectionRule | None = None) -> tuple[Suggestion, ...]:
+    """The ``rule.k`` points nearest the chosen posture within its cost band (module docstring).
+
+    Args:
+        coordinates: n × d joint coordinates (radians), one row per minimum.
+        costs: the n costs.
+        around: the chosen posture (its coordinates, d of them, and cost).
+        rule: k and the band; :meth:`SelectionRule.for_neighbours` is the one for postures.
+
+    Returns:
+        The suggestions, nearest first (``cell_size`` 1); empty when none is in the band.
+
+    Raises:
+        InvalidInputError: shapes that do not match, or values that are not finite.
+
+    """
+    rule = rule or SelectionRule()
+    points, values = _checked(coordinates, costs)
+    centre = np.asarray(around.coordinates, dtype=float)
+    if values.size == 0:
+        return ()
+    if centre.shape != (points.shape[1],) or not np.all(np.isfinite(centre)) or \
+            not math.isfinite(around.cost):
+        raise InvalidInputError(f'the chosen posture must be {points.shape[1]} finite '
+                                f'coordinates and a finite cost, got shape {centre.shape}')
+    distances = np.linalg.norm(points - centre, axis=1)
+    limit = rule.cost_limit(float(around.cost))
+    candidates = [i for i in np.lexsort((np.arange(values.size), values, distances))
+                  if values[i] <= limit][:rule.k]
+    if not candidates:
+        return ()
+    gaps = _gaps(points[candidates])
+    return tuple(Suggestion(index=int(i), cost=float(values[i]), cell_size=1,
+                            nearest=float(gap), from_centre=float(distances[i]))
+                 for i, gap in zip(candidates, gaps))
+
+
+def select_minima(minima: Sequence[Minimum], rule: SelectionRule | None = None,
+                  around: Neighbourhood | None = None) -> tuple[Suggestion, ...]:
     """:func:`select_suggestions` on minima (their ``coordinates`` and ``cost``).
 
+    With ``around`` (a run looking for a chosen posture's neighbours): :func:`select_neighbours`.
     ``index`` is the position in ``minima``: for a run's ``RunResult.minima`` (sorted by cost)
     the suggestion is posture ``index + 1`` of the node's ``~/postures``.
     """
     if not minima:
         return ()
-    return select_suggestions(np.vstack([m.coordinates for m in minima]),
-                              np.array([m.cost for m in minima]), rule)
+    coordinates = np.vstack([m.coordinates for m in minima])
+    costs = np.array([m.cost for m in minima])
+    if around is not None:
+        return select_neighbours(coordinates, costs, around, rule)
+    return select_suggestions(coordinates, costs, rule)
 
 
 __all__ = ['DEFAULT_COST_FACTOR', 'DEFAULT_SUGGESTIONS', 'MAX_SUGGESTIONS', 'NOMINAL_SHARE_FLOOR',
-           'SelectionRule',
-           'Suggestion', 'select_minima', 'select_suggestions']
+           'Neighbourhood', 'SelectionRule', 'Suggestion', 'select_minima', 'select_neighbours',
+           'select_suggestions']

@@ -25,6 +25,10 @@ are :mod:`mpm_ros.core.workers`.
 next start, from what the run's solves have shown so far (the rule is in its docstring,
 :mod:`mpm_ros.core.allocator`); start i is then that arm's start i. Max-σ-Min's maximization
 runs once, when its arm is first chosen.
+
+:class:`LocalSampling` (``local``, beyond the paper) is not a choice of ``RunConfig.strategy``
+either: it is how a run around a chosen posture draws its starts when ``RunConfig.explore_mode``
+is ``local`` ("more like this"), whatever the run's strategy (:mod:`mpm_ros.core.search`).
 """
 
 from __future__ import annotations
@@ -178,6 +182,22 @@ class UniformSampling:
         return problem.sample_uniform(rng)
 
 
+@dataclass(frozen=True)
+class LocalSampling(NominalSampling):
+    """Neighbours of a chosen posture: perturb it by σ (20° by default), no maximization.
+
+    The start rule of nominal sampling around the chosen posture (the origin). Measured on
+    WAREC-1 (:file:`docs/benchmarks/explore_from.py`): at 10° most starts fall back into the
+    chosen posture's own basin; at 20° about half do and the others reach the nearest distinct
+    minima, fewer of them farther than at 30°. What makes the run local is the search's (it
+    leaves out every minimum that is the chosen posture again) and the selection's (the
+    suggestions are the nearest of the others: :mod:`mpm_ros.core.selection`).
+    """
+
+    name: ClassVar[str] = 'local'
+    default_sigma_deg: ClassVar[float] = 20.0
+
+
 _BY_NAME: dict[str, Strategy] = {s.name: s for s in (MaxSigmaMin(), NominalSampling(),
                                                      UniformSampling())}
 # The paper's three start rules; ``auto`` allocates its starts among them.
@@ -310,6 +330,7 @@ def _downhill(problem: SearchProblem, x: FloatArray, direction: FloatArray) -> F
     return best
 
 
-__all__ = ['AUTO', 'LOCAL_SOLVERS', 'PAPER_STRATEGIES', 'STRATEGIES', 'LocalSolve',
-           'LocalSolver', 'MaxSigmaMin', 'NominalSampling', 'SearchProblem', 'Starts',
-           'Strategy', 'UniformSampling', 'local_solve', 'local_solver', 'strategy_named']
+__all__ = ['AUTO', 'LOCAL_SOLVERS', 'PAPER_STRATEGIES', 'STRATEGIES', 'LocalSampling',
+           'LocalSolve', 'LocalSolver', 'MaxSigmaMin', 'NominalSampling', 'SearchProblem',
+           'Starts', 'Strategy', 'UniformSampling', 'local_solve', 'local_solver',
+           'strategy_named']
