@@ -39,6 +39,10 @@
     com_margin: 0.02
     # Check robot-robot collision pairs.
     self_collision: true
+    # What a centre on ~/explore_from ("more like this") does: local, its neighbours whatever
+    # the strategy (the centre itself left out, the nearest others suggested); strategy, the
+    # strategy run from it.
+    explore_mode: local
     # Postures on ~/suggestions (k), chosen cheap and far apart, in [1, 50].
     suggestions: 8
     # Suggestions cost at most this times the best (plus 5 % of the nominal's cost).

@@ -45,7 +45,8 @@ BUDGET_S = 2.0
 # Every parameter a test sets (sigma_deg 0.0: unset, the strategy's default).
 OVERRIDES = {'time_budget': BUDGET_S, 'workers': 1, 'seed': 11, 'max_postures': 0,
              'strategy': 'mpm', 'cost': 'contact', 'sigma_deg': 0.0, 'marker_postures': 10,
-             'marker_spacing': 1.5, 'suggestions': 8, 'suggestion_cost_factor': 2.0}
+             'marker_spacing': 1.5, 'suggestions': 8, 'suggestion_cost_factor': 2.0,
+             'explore_mode': 'local'}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
 
 
@@ -501,11 +502,13 @@ def test_robot_description_topic(harness):
                     name='rd_client')
     harness.executor.add_node(node)
     harness.executor.add_node(client.node)
+    republished = Collector(client.node, String, '/rd/posture_suggester/robot_description')
     try:
         client.wait_ready()
         response, doc = client.suggest()
         assert not response.success and 'waiting for a message on robot_description' in \
             doc['error']
+        assert republished.count() == 0  # no model: nothing to describe
 
         def publish(text: str) -> None:
             before = node.received()['robot_description']
@@ -529,6 +532,8 @@ def test_robot_description_topic(harness):
         warnings = ' '.join(doc['input_warnings'])
         assert 'not well-formed' in warnings and 'absolute path' in warnings
         assert 'larger than' in warnings
+        # The model of the results, for displays (the operator page draws it).
+        assert republished.wait(1).data == WARECI_URDF
     finally:
         harness.executor.remove_node(node)
         harness.executor.remove_node(client.node)
@@ -694,3 +699,82 @@ def test_status_reports_progress_then_the_outcome(ros):
     found = f"{doc['postures']} postures" if doc['postures'] else 'no feasible posture'
     assert mine[-1]['state'] == 'idle' and found in mine[-1]['text']
     assert mine[-1]['suggestions'] == len(doc['suggestions'])
+
+
+def test_the_robot_of_the_results_is_on_robot_description(ros):
+    described = Collector(ros.client.node, String, '/posture_suggester/robot_description')
+    assert described.wait(1).data == WARECI_URDF  # latched since the start
+
+
+def first_suggestion(client, doc):
+    """The joint angles of the first suggestion of request ``doc`` (by name)."""
+    summary = client.summary_of_run(doc['run'])
+    point = client.suggestions_of(summary).points[0]
+    return dict(zip(summary['joint_names'], point.positions))
+
+
+def distance(a, b):
+    return math.sqrt(sum((a[name] - b[name]) ** 2 for name in a))
+
+
+def test_more_like_this_gives_neighbours_whatever_the_strategy(ros):
+    client = ros.client
+    assert all(r.successful for r in client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                           max_postures=3))
+    response, doc = client.suggest()
+    assert response.success, doc
+    chosen = first_suggestion(client, doc)
+    chosen_cost = doc['suggestions'][0]['cost']
+    ros.explore_from(list(chosen), list(chosen.values()))
+    status = Collector(client.node, String, '/posture_suggester/status')
+    status.wait(1)
+    response, doc = client.suggest()
+    assert served(response, doc), doc
+    assert doc['strategy'] == 'local' and doc['explore_mode'] == 'local'
+    assert doc['maximization_s'] is None and doc['returned'] >= 0
+    rule = doc['suggestion_rule']
+    assert rule['neighbours_of_cost'] == pytest.approx(chosen_cost, rel=1e-3)
+    assert rule['cost_limit'] == pytest.approx(2.0 * chosen_cost, rel=1e-3)
+    near = [s['from_centre_rad'] for s in doc['suggestions']]
+    assert near == sorted(near) and all(d > 0.0 for d in near)
+    assert all(s['cost'] <= rule['cost_limit'] + 1e-3 for s in doc['suggestions'])
+    # Each suggestion is that far from the chosen posture, as ~/suggestions has it.
+    if doc['suggestions']:
+        suggested = first_suggestion(client, doc)
+        assert distance(suggested, chosen) == pytest.approx(near[0], abs=1e-3)
+    running = [json.loads(m.data) for _, m in status.since(0)]
+    assert any(s.get('run') == doc['run'] and s.get('strategy') == 'local' for s in running)
+    # The strategy's own exploration from the chosen posture, when asked for.
+    assert all(r.successful for r in client.set_parameters(explore_mode='strategy',
+                                                           max_postures=1))
+    response, doc = client.suggest()
+    assert served(response, doc), doc
+    assert doc['strategy'] == 'mpm' and doc['explore_mode'] == 'strategy'
+    assert doc['maximization_s'] is not None
+    assert all('from_centre_rad' not in s for s in doc['suggestions'])
+    (result,) = client.set_parameters(explore_mode='nearby')
+    assert not result.successful and 'local, strategy' in result.reason
+
+
+def test_a_running_request_names_its_suggestions_so_far_on_status(ros):
+    client = ros.client
+    status = Collector(client.node, String, '/posture_suggester/status')
+    status.wait(1)
+    before, postures_before = status.count(), client.postures.count()
+    assert all(r.successful for r in client.set_parameters(time_budget=LONG_BUDGET_S,
+                                                           max_postures=3))
+    response, doc = client.suggest()
+    assert response.success, doc
+    wait_until(lambda: json.loads(status.last().data).get('state') == 'idle', 10.0,
+               'the final status')
+    anytime = [s['anytime'] for s in (json.loads(m.data) for _, m in status.since(before))
+               if s.get('run') == doc['run'] and 'anytime' in s]
+    assert anytime, 'no status named the suggestions so far'
+    stamps = {(m.header.stamp.sec, m.header.stamp.nanosec): m
+              for _, m in client.postures.since(postures_before)}
+    for part in anytime:
+        postures = stamps[(part['stamp']['sec'], part['stamp']['nanosec'])]
+        ranks = [s['rank'] for s in part['suggestions']]
+        assert ranks and all(1 <= r <= len(postures.points) for r in ranks)
+        assert part['nominal']['cost'] > 0 and len(part['soles']) == 2
+        assert part['joint_names'] == list(postures.joint_names)

@@ -23,7 +23,7 @@ from typing import Any
 
 from mpm_ros.core.problem import ProblemSettings
 from mpm_ros.core.robot import default_config_path
-from mpm_ros.core.search import MAX_BUDGET_S, RunConfig
+from mpm_ros.core.search import EXPLORE_MODES, MAX_BUDGET_S, RunConfig
 from mpm_ros.core.selection import DEFAULT_COST_FACTOR, DEFAULT_SUGGESTIONS, MAX_SUGGESTIONS
 from mpm_ros.core.strategies import LOCAL_SOLVERS, STRATEGIES
 from mpm_ros.core.terms.static_torque import COST_MODES
@@ -152,6 +152,11 @@ OPTIONS: tuple[Option, ...] = (
            high=0.5),
     Option('self_collision', '--no-self-collision', bool, _PROBLEM.self_collision,
            'check robot-robot collision pairs'),
+    Option('explore_mode', None, str, _RUN.explore_mode,
+           'what a centre set on ~/explore_from does (more like this); local: its '
+           'neighbours whatever the strategy (starts around it, the centre itself left out, the '
+           'nearest others within the cost band of it suggested); strategy: the strategy run '
+           'from it', choices=EXPLORE_MODES),
     Option('suggestions', '--suggestions', int, DEFAULT_SUGGESTIONS,
            'postures suggested among those found: the cheapest, then the farthest apart in '
            'joint space', low=1, high=MAX_SUGGESTIONS),
@@ -177,7 +182,8 @@ def run_config(values: Mapping[str, Any]) -> RunConfig:
         sigma=math.radians(sigma_deg) if sigma_deg is not None else None,
         seed=values.get('seed'), workers=values.get('workers'),
         max_solves=values.get('max_solves'),
-        local_solver=values.get('local_solver') or _RUN.local_solver)
+        local_solver=values.get('local_solver') or _RUN.local_solver,
+        explore_mode=values.get('explore_mode') or _RUN.explore_mode)
 
 
 def problem_settings(values: Mapping[str, Any]) -> ProblemSettings:

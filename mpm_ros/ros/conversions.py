@@ -521,7 +521,8 @@ def suggestion_summaries(postures: Sequence[Posture], suggestions: Sequence[Sugg
     ``nominal_share`` (cost / the nominal's cost), ``min_distance_m`` (the closest checked
     pair), ``com_margin_m``, ``cell_size`` (minima it stands for), ``nearest_rad`` (joint-space
     distance to the nearest other suggestion) and ``largest_changes`` ([joint, rad] from the
-    nominal, largest first); with ``minima`` (the run's, in the order of ``postures``) also
+    nominal, largest first); for the neighbours of a chosen posture also ``from_centre_rad``
+    (joint-space distance to it); with ``minima`` (the run's, in the order of ``postures``) also
     ``kkt_residual`` (the certificate's relative first-order residual). With ``detailed`` also
     ``posture``: every other field of the posture's JSON (base pose, feet, ...), whatever the
     core reports.
@@ -541,6 +542,8 @@ def suggestion_summaries(postures: Sequence[Posture], suggestions: Sequence[Sugg
             'largest_changes': [[name, _rounded(change)]
                                 for name, change in largest_changes(posture, nominal)],
         }
+        if suggestion.from_centre is not None:
+            item['from_centre_rad'] = _rounded(suggestion.from_centre)
         if suggestion.index < len(minima):
             item['kkt_residual'] = _rounded(minima[suggestion.index].kkt_residual, 9)
         if detailed:
@@ -747,6 +750,7 @@ def run_summary(result: RunResult, postures: Sequence[Posture], nominal: Posture
         'certified': stats.certified,
         'kkt_residuals': [_rounded(m.kkt_residual, 9) for m in result.minima],
         'explore_from': dict(result.explore_from) if result.explore_from else None,
+        'returned': stats.returned,
         'distinct': stats.distinct,
         'isolated': stats.isolated,
         'dropped': stats.dropped,

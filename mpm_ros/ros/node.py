@@ -58,8 +58,9 @@ from mpm_ros.core.options import OPTIONS, Option, from_parameters, problem_setti
 from mpm_ros.core.posture import Posture
 from mpm_ros.core.problem import PostureProblem, PostureSpec
 from mpm_ros.core.robot import RobotModel, load_robot_config
-from mpm_ros.core.search import RunResult, Search
+from mpm_ros.core.search import RunConfig, RunResult, Search
 from mpm_ros.core.selection import (
+    Neighbourhood,
     SelectionRule,
     Suggestion,
     select_minima,
@@ -157,9 +158,14 @@ class _AnytimePublisher:
     """Publishes the minima found so far while a request runs, and once at its end."""
 
     def __init__(self, node: PostureSuggester, problem: PostureProblem, frame_id: str,
-                 budget_s: float, status: dict[str, Any]) -> None:
+                 budget_s: float, status: dict[str, Any],
+                 select: Callable[[Sequence[Minimum]], tuple[Suggestion, ...]],
+                 nominal: Posture, scene: dict[str, Any]) -> None:
         self._node = node
         self._problem = problem
+        self._select = select
+        self._nominal = nominal
+        self._scene = scene
         self._frame_id = frame_id
         self._start = time.monotonic()
         self._deadline = self._start + budget_s
@@ -193,14 +199,18 @@ class _AnytimePublisher:
                     now - self._last_publish < REPUBLISH_INTERVAL_S:
                 return
             self._last_publish = now
-            self._node.publish_postures(postures, self._frame_id)
+            stamp = self._node.publish_postures(postures, self._frame_id)
             self.published += 1
             left = max(0.0, self._deadline - now)
+            # The suggestions so far, as entries of the ~/postures just published: a page can
+            # show them while the run goes on (~/suggestions comes at the end).
+            anytime = dict(self._scene, stamp=_stamp_json(stamp), suggestions=suggestion_summaries(
+                postures, self._select(minima), self._nominal, minima=minima))
             self._node.publish_status(dict(
                 self._status, postures=len(postures), best_cost=round(postures[0].cost, 3),
                 elapsed_s=round(now - self._start, 3), left_s=round(left, 3),
                 text=f'searching: {len(postures)} postures, best {postures[0].cost:.0f} '
-                     f'(N·m)², {left:.1f} s left'))
+                     f'(N·m)², {left:.1f} s left', anytime=anytime))
             if self._last_markers is None or \
                     now - self._last_markers >= MARKER_REPUBLISH_INTERVAL_S:
                 self._last_markers = now
@@ -312,10 +322,14 @@ class PostureSuggester(Node):
         self._markers_pub = self.create_publisher(MarkerArray, '~/posture_markers', RESULT_QOS)
         self._summary_pub = self.create_publisher(String, '~/summary', RESULT_QOS)
         self._status_pub = self.create_publisher(String, '~/status', RESULT_QOS)
+        self._description_pub = self.create_publisher(String, '~/robot_description', RESULT_QOS)
+        self._described: RobotModel | None = None
         self.create_service(Trigger, '~/suggest_postures', self._on_suggest,
                             callback_group=requests)
         self.create_service(Trigger, '~/cancel', self._on_cancel, callback_group=cancels)
         robot_name = self._robot.config.name if self._robot else '(from robot_description)'
+        if self._robot is not None:
+            self.publish_robot_description(self._robot, None)
         self._publish_exploring_from({})
         self.publish_status({'state': 'idle', 'run': 0, 'text': 'ready: no request yet'})
         self.get_logger().info(
@@ -502,13 +516,26 @@ class PostureSuggester(Node):
 
     # -- outputs --------------------------------------------------------------------------
 
-    def publish_postures(self, postures: Sequence[Posture], frame_id: str) -> None:
-        """Publish ``~/postures`` and ``~/posture_base_poses`` (best first)."""
+    def publish_postures(self, postures: Sequence[Posture], frame_id: str) -> Any:
+        """Publish ``~/postures`` and ``~/posture_base_poses`` (best first); their stamp."""
         stamp = self.get_clock().now().to_msg()
         robot = self._robot
         names = postures[0].joint_names if postures else (robot.joint_names if robot else ())
         self._postures_pub.publish(postures_to_trajectory(postures, names, frame_id, stamp))
         self._poses_pub.publish(postures_to_pose_array(postures, frame_id, stamp))
+        return stamp
+
+    def publish_robot_description(self, robot: RobotModel, description: str | None) -> None:
+        """Publish ``~/robot_description``: the URDF of the model results are for (once each)."""
+        if robot is self._described:
+            return
+        try:
+            text = description if description is not None else robot.config.urdf_path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            self.get_logger().warning(f'~/robot_description not published: {exc}')
+            return
+        self._described = robot
+        self._description_pub.publish(String(data=text))
 
     def publish_markers(self, postures: Sequence[Posture], frame_id: str, robot: RobotModel,
                         status: str | None = None) -> None:
@@ -614,7 +641,8 @@ class PostureSuggester(Node):
         spec, names = request_spec(options, nominal, obstacles, description, robot.joint_names)
         config = dataclasses.replace(run_config(options), explore_from=tuple(explore.items()))
         status: dict[str, Any] = {'state': 'running', 'run': run, 'budget_s': config.budget_s,
-                                  'strategy': config.strategy, 'explore_from': bool(explore)}
+                                  'strategy': 'local' if config.local else config.strategy,
+                                  'explore_from': bool(explore)}
         self.publish_status(dict(status, postures=0, best_cost=None, elapsed_s=0.0,
                                  left_s=config.budget_s,
                                  text=f'searching ({config.budget_s:g} s budget)'))
@@ -623,7 +651,15 @@ class PostureSuggester(Node):
             problem, _ = self._search.problem(spec, config.local_solver, config.sqp)
             nominal_posture = problem.posture(problem.nominal_x)
             self._publish_joint_state(self._nominal_pub, nominal_posture, frame_id)
-            anytime = _AnytimePublisher(self, problem, frame_id, config.budget_s, status)
+            self.publish_robot_description(robot, description if values[
+                'use_robot_description'] else None)
+            rule, around = self._selection(values, nominal_posture, problem, config)
+            anytime = _AnytimePublisher(
+                self, problem, frame_id, config.budget_s, status,
+                lambda minima: select_minima(minima, rule, around), nominal_posture,
+                dict(self._scene_of(problem, spec, nominal_posture), frame_id=frame_id,
+                     explore_from=explore or None, nominal_weight=spec.settings.nominal_weight,
+                     suggestion_rule={'k': rule.k}))
             result = self._search.run(spec, config, on_solve=anytime.on_solve, cancel=cancel)
         except MpmError as exc:
             # Suggestions made before this input may collide with it: withdraw them.
@@ -638,8 +674,7 @@ class PostureSuggester(Node):
         maximum = result.local_maximum
         if maximum is not None and np.all(np.isfinite(maximum.x)):
             self._publish_joint_state(self._maximum_pub, problem.posture(maximum.x), frame_id)
-        rule = self._selection_rule(values, nominal_posture)
-        suggestions = select_minima(result.minima, rule)
+        suggestions = select_minima(result.minima, rule, result.neighbourhood)
         stamp = self.publish_suggestions(postures, suggestions, frame_id)
         document = run_summary(result, postures, nominal_posture, names, len(spec.nominal_joints),
                                input_warnings, config.budget_s)
@@ -648,9 +683,14 @@ class PostureSuggester(Node):
         document['explore_from'] = dict(result.explore_from) or None
         document['suggestions'] = suggestion_summaries(postures, suggestions, nominal_posture,
                                                        minima=result.minima)
+        document['explore_mode'] = config.explore_mode if explore else None
+        document['nominal_weight'] = spec.settings.nominal_weight
+        chosen = result.neighbourhood
+        reference = chosen.cost if chosen is not None else postures[0].cost if postures else None
         document['suggestion_rule'] = {
             'k': rule.k, 'cost_factor': rule.cost_factor, 'cost_floor': round(rule.cost_floor, 3),
-            'cost_limit': round(rule.cost_limit(postures[0].cost), 3) if postures else None}
+            'cost_limit': round(rule.cost_limit(reference), 3) if reference is not None else None,
+            'neighbours_of_cost': round(chosen.cost, 3) if chosen is not None else None}
         if anytime.error is not None:
             document['warnings'].append(anytime.error)
         document['warnings'] = document['warnings'][:INPUT_WARNINGS_KEPT]
@@ -663,10 +703,7 @@ class PostureSuggester(Node):
                         f'({stats.local_solves} local solves, stopped by '
                         f'{result.stop_reason})', **document}
         self._publish_summary(document, dict(
-            scene, stamp=_stamp_json(stamp), joint_names=list(problem.joint_names),
-            nominal=nominal_posture.to_json(),
-            support_polygon=np.asarray(problem.support_hull).round(5).tolist(),
-            obstacle_shapes=[obstacle_to_json(o) for o in spec.obstacles],
+            scene, stamp=_stamp_json(stamp), **self._scene_of(problem, spec, nominal_posture),
             suggestions=suggestion_summaries(postures, suggestions, nominal_posture,
                                              detailed=True, minima=result.minima)))
         self.publish_status({'state': 'idle', 'run': run, 'postures': len(postures),
@@ -687,9 +724,25 @@ class PostureSuggester(Node):
         return {}
 
     @staticmethod
-    def _selection_rule(values: dict[str, Any], nominal: Posture) -> SelectionRule:
-        return SelectionRule.for_nominal(nominal.cost, k=int(values['suggestions']),
-                                         cost_factor=float(values['suggestion_cost_factor']))
+    def _selection(values: dict[str, Any], nominal: Posture, problem: PostureProblem,
+                   config: RunConfig) -> tuple[SelectionRule, Neighbourhood | None]:
+        """The suggestions' rule, and the chosen posture of a run looking for its neighbours."""
+        k, factor = int(values['suggestions']), float(values['suggestion_cost_factor'])
+        if not config.local:
+            return SelectionRule.for_nominal(nominal.cost, k=k, cost_factor=factor), None
+        centre = problem.with_joints(dict(config.explore_from))
+        return (SelectionRule.for_neighbours(problem.cost_resolution, k=k, cost_factor=factor),
+                Neighbourhood(problem.coordinates(centre), problem.cost(centre)))
+
+    @staticmethod
+    def _scene_of(problem: PostureProblem, spec: PostureSpec,
+                  nominal: Posture) -> dict[str, Any]:
+        """What a display draws around the postures: nominal, soles, support polygon, obstacles."""
+        return {'joint_names': list(problem.joint_names), 'nominal': nominal.to_json(),
+                'soles': [{'frame': f.frame, 'sole_x': list(f.sole_x), 'sole_y': list(f.sole_y)}
+                          for f in problem.robot.config.feet],
+                'support_polygon': np.asarray(problem.support_hull).round(5).tolist(),
+                'obstacle_shapes': [obstacle_to_json(o) for o in spec.obstacles]}
 
     def _on_cancel(self, request: Trigger.Request,
                    response: Trigger.Response) -> Trigger.Response:
