@@ -8,8 +8,11 @@
     # Full name of the posture_suggester node whose outputs are shown.
     suggester: /posture_suggester
     # Address the page listens on: 127.0.0.1 this machine only, 0.0.0.0 every interface
-    # (no authentication: only on a trusted network).
+    # (then every request needs the token).
     host: 127.0.0.1
+    # What every request to the page must carry (the URL's ?token=...); empty: none on
+    # 127.0.0.1 / ::1 / localhost, one generated (and printed with the URL) on any other host.
+    token: ''
     # Port of the page; taken: the next free one; 0: any free port (see ~/url).
     port: 8080
     # The suggester's robot_config (the URDF drawn); default: the shipped WAREC-1, an absolute

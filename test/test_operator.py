@@ -24,10 +24,13 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from mpm_ros.ros.operator import PostureOperator, answer_text, progress_text, same_centre
 from mpm_ros.ros.operator_page import (
     ShownPosture,
+    assemble_anytime,
     assemble_result,
     changes_text,
     figures_markdown,
+    joint_changes,
     more_markdown,
+    settings_text,
     suggestions_table,
 )
 
@@ -117,6 +120,40 @@ def test_texts_of_the_page():
     assert '✓' not in table.split('data-suggestion="2"')[0]
 
 
+def test_a_running_requests_suggestions_so_far_come_from_its_status_and_postures():
+    summary, _, poses = messages(count=3)
+    header = poses.header
+    postures = JointTrajectory(header=header, joint_names=NAMES, points=[
+        JointTrajectoryPoint(positions=[0.1 * i, 0.2, 0.3], effort=[1.0, 2.0, float(i)],
+                             time_from_start=Duration(sec=i + 1)) for i in range(3)])
+    scene = {k: summary[k] for k in ('nominal', 'support_polygon', 'obstacle_shapes',
+                                     'frame_id')}
+    status = {'state': 'running', 'run': 6, 'postures': 3, 'strategy': 'local',
+              'budget_s': 3.0, 'anytime': dict(
+                  scene, stamp=summary['stamp'], nominal_weight=10.0,
+                  suggestion_rule={'k': 4}, explore_from={'a': 0.2},
+                  soles=[{'frame': 'l', 'sole_x': [-0.1, 0.1], 'sole_y': [-0.05, 0.05]}],
+                  suggestions=[{'rank': 3, 'cost': 7.0, 'from_centre_rad': 0.4},
+                               {'rank': 1, 'cost': 5.0}])}
+    result = assemble_anytime(status, postures, poses)
+    assert result is not None and result.provisional and result.run == 6
+    assert [s.rank for s in result.suggestions] == [3, 1]  # the status's order: nearest first
+    assert result.suggestions[0].positions == tuple(postures.points[2].positions)
+    assert result.suggestions[0].base_position == (0.0, 0.0, 3.0)
+    assert result.outcome == 'run 6: 2 suggestions so far from 3 postures'
+    assert settings_text(result) == 'neighbours of the chosen posture · 3 s · w 10 · k 4'
+    assert len(result.soles) == 1 and result.explore_from == {'a': 0.2}
+    assert '**0.40 rad** from the chosen posture' in \
+        figures_markdown(result.suggestions[0], result.nominal)
+    # Not (yet) matching messages, a finished request, a rank it has not published: nothing.
+    later = dict(status, anytime=dict(status['anytime'], stamp={'sec': 9, 'nanosec': 0}))
+    assert assemble_anytime(later, postures, poses) is None
+    assert assemble_anytime(dict(status, state='idle'), postures, poses) is None
+    beyond = dict(status, anytime=dict(status['anytime'], suggestions=[{'rank': 4}]))
+    assert assemble_anytime(beyond, postures, poses) is None
+    assert joint_changes(result.suggestions[0], result.nominal)[0] == ('c', pytest.approx(0.3))
+
+
 def test_progress_answer_and_centre_helpers():
     running = {'state': 'running', 'postures': 3, 'best_cost': 4210.0, 'left_s': 1.5,
                'text': 'searching'}
@@ -161,6 +198,12 @@ class OperatorHarness(Spinning):
         wait_until(lambda: fragment in self.texts()[key], timeout,
                    f'{fragment!r} in the {key} line (now {self.texts()[key]!r})')
 
+    def final_result(self, timeout: float):
+        """The first final (not provisional) result the page shows."""
+        wait_until(lambda: (shown := self.node.page.current()[0]) is not None
+                   and not shown.provisional, timeout, 'a final result on the page')
+        return self.node.page.current()[0]
+
     def start_suggester(self) -> RosProcess:
         # Long enough to find postures on any machine; the cap ends each run early.
         process = RosProcess('mpm_ros.ros.node', self.namespace, time_budget=10.0,
@@ -199,9 +242,12 @@ def test_the_page_waits_for_the_suggester_and_survives_its_restart(operator):
     suggester = operator.start_suggester()
     try:
         operator.node.page.press('again')
-        operator.wait_text('current', 'Suggestion 1 of', 60.0)
-        result, _ = operator.node.page.current()
+        result = operator.final_result(60.0)
         assert result is not None and result.suggestions
+        # The page draws the suggester's model, and shows its settings.
+        operator.wait_text('model', f'{operator.suggester}/robot_description')
+        wait_until(lambda: operator.node.page.settings()['time_budget'] == 10.0, 15.0,
+                   "the suggester's time budget in the settings")
         count = operator.selected.count()
         operator.node.page.press('next')
         _, index = operator.node.page.current()

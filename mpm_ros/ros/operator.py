@@ -6,20 +6,28 @@ with a list of the suggestions and the buttons **Select**, **More like this**, *
 again** and **Around the nominal** (keys: arrows step, Enter selects).
 
 Subscribes (reliable, transient local, so a page started late gets the last result) to the
-suggester's ``~/suggestions``, ``~/suggestion_base_poses``, ``~/summary``, ``~/status`` and
-``~/exploring_from``. Publishes ``~/selected_posture`` (sensor_msgs/JointState) and
+suggester's ``~/suggestions``, ``~/suggestion_base_poses``, ``~/summary``, ``~/status``,
+``~/postures`` and ``~/posture_base_poses`` (with ``~/status``: the suggestions of a running
+request, shown as they come), ``~/exploring_from`` and ``~/robot_description`` (the model the
+page draws). Publishes ``~/selected_posture`` (sensor_msgs/JointState) and
 ``~/selected_base_pose`` (geometry_msgs/PoseStamped), both reliable + transient local — what a
-teleoperation stack consumes —, ``~/url`` (std_msgs/String, transient local: where the page is)
-and the suggester's ``~/explore_from``; calls its ``~/suggest_postures``.
+teleoperation stack consumes —, ``~/url`` (std_msgs/String, transient local: where the page
+is, with its token) and the suggester's ``~/explore_from``; calls its ``~/suggest_postures``
+and its parameter services (the page's settings: ``time_budget``, ``strategy``,
+``nominal_weight``, ``suggestions``; the suggester validates them), and follows its
+``/parameter_events``.
 
 Without a suggester the page says it is waiting for one and keeps what it showed; when the
-suggester (re)starts, its latched outputs arrive and the page goes on.
+suggester (re)starts, its latched outputs arrive and the page goes on. Off the loopback the
+page needs a token (:mod:`mpm_ros.ros.page_gate`): the ``token`` parameter, or one generated
+and printed with the page's URL.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Mapping
+from functools import partial
 import json
 import signal
 import sys
@@ -28,11 +36,13 @@ import time
 from typing import Any
 
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterEvent
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header, String
@@ -41,12 +51,16 @@ from trajectory_msgs.msg import JointTrajectory
 
 from mpm_ros.core.errors import MpmError
 from mpm_ros.core.robot import default_config_path, load_robot_config
+from mpm_ros.ros.conversions import check_robot_description
+from mpm_ros.ros.page_gate import check_token, is_loopback, new_token
 
 try:  # viser and yourdfpy are the [operator] extra: main() says so when they are missing
     from mpm_ros.ros.operator_page import (
+        SETTINGS,
         OperatorPage,
         PageCallbacks,
         ShownPosture,
+        assemble_anytime,
         assemble_result,
     )
     _MISSING: ImportError | None = None
@@ -81,7 +95,11 @@ def declared_parameters() -> list[tuple[str, Any, ParameterDescriptor]]:
             read_only=True)),
         ('host', '127.0.0.1', ParameterDescriptor(
             description='Address the web page listens on (127.0.0.1: this machine only; '
-            '0.0.0.0: every interface).', read_only=True)),
+            '0.0.0.0: every interface, then with a token).', read_only=True)),
+        ('token', '', ParameterDescriptor(
+            description='What every request to the page must carry (its URL has ?token=...); '
+            'empty: none on 127.0.0.1 / ::1 / localhost, a generated one on any other host '
+            '(printed with the URL).', read_only=True)),
         ('port', DEFAULT_PORT, ParameterDescriptor(
             description='Port of the web page; the next free one when taken; 0: any free '
             'port.', integer_range=[IntegerRange(from_value=0, to_value=65535, step=1)],
@@ -165,6 +183,9 @@ class PostureOperator(Node):
         urdf_override = str(self.get_parameter('urdf_path').value) or None
         config = load_robot_config(str(self.get_parameter('robot_config').value),
                                    urdf_override=urdf_override)
+        host = str(self.get_parameter('host').value)
+        given = str(self.get_parameter('token').value)
+        token = check_token(given) if given else None if is_loopback(host) else new_token()
 
         self._lock = threading.Lock()
         self._summaries: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
@@ -179,13 +200,16 @@ class PostureOperator(Node):
         self._last_status_line = ''
         self._acting = threading.Lock()
         self._stopping = threading.Event()
+        self._anytime: dict[str, Any] = {}  # the running request's ~/postures, poses, status
+        self._settings: dict[str, Any] = {}  # the suggester's values of the page's settings
+        self._settings_asked = False
 
         self.page = OperatorPage(
             config.urdf_path, PageCallbacks(select=self._select, more_like_this=self._more,
                                             suggest_again=self._again,
-                                            around_nominal=self._around_nominal),
-            host=str(self.get_parameter('host').value),
-            port=int(self.get_parameter('port').value))
+                                            around_nominal=self._around_nominal,
+                                            apply_settings=self._apply_settings),
+            host=host, port=int(self.get_parameter('port').value), token=token)
 
         inputs = MutuallyExclusiveCallbackGroup()
         for msg_type, topic, callback in (
@@ -193,9 +217,19 @@ class PostureOperator(Node):
                 (PoseArray, 'suggestion_base_poses', self._on_poses),
                 (String, 'summary', self._on_summary),
                 (String, 'status', self._on_status),
+                (JointTrajectory, 'postures', partial(self._on_anytime, 'postures')),
+                (PoseArray, 'posture_base_poses', partial(self._on_anytime, 'poses')),
                 (JointState, 'exploring_from', self._on_exploring_from)):
             self.create_subscription(msg_type, f'{self.suggester}/{topic}', callback, LATCHED,
                                      callback_group=inputs)
+        # Its own group: drawing a new model must not hold up the results.
+        self.create_subscription(String, f'{self.suggester}/robot_description',
+                                 self._on_robot_description, LATCHED,
+                                 callback_group=MutuallyExclusiveCallbackGroup())
+        self._suggester_parameters = AsyncParameterClient(
+            self, self.suggester, callback_group=MutuallyExclusiveCallbackGroup())
+        self._suggester_parameters.on_parameter_event(self._on_parameter_event,
+                                            callback_group=MutuallyExclusiveCallbackGroup())
         self._selected_pub = self.create_publisher(JointState, '~/selected_posture', LATCHED)
         self._selected_pose_pub = self.create_publisher(PoseStamped, '~/selected_base_pose',
                                                         LATCHED)
@@ -210,6 +244,9 @@ class PostureOperator(Node):
         self.url = self.page.url
         self._url_pub.publish(String(data=self.url))
         self.get_logger().info(f'operator page: {self.url} (showing {self.suggester})')
+        if token is not None and not given:
+            self.get_logger().info(f'generated the token of the page (host {host} is not this '
+                                   f'machine only): open {self.url}')
         self._refresh_status()
 
     def close(self) -> None:
@@ -283,7 +320,104 @@ class PostureOperator(Node):
                 self._status = doc if isinstance(doc, dict) else None
                 self._status_at = time.monotonic()
             self._refresh_status()
+            self._on_anytime('status', doc)
         self._guarded('~/status', work)
+
+    def _on_anytime(self, what: str, msg: Any) -> None:
+        """Show what a running request has found so far, once its three messages agree."""
+        def work() -> None:
+            with self._lock:
+                self._anytime[what] = msg
+                status, postures, poses = (self._anytime.get(k)
+                                           for k in ('status', 'postures', 'poses'))
+                if not isinstance(status, dict) or postures is None or poses is None:
+                    return
+                result = assemble_anytime(status, postures, poses)
+                # Never over a final result: a request's ~/postures are all older than its
+                # ~/suggestions (late messages of a finished request are left alone).
+                if result is None or result.stamp <= self._final_stamp() or \
+                        self._shown == result.stamp:
+                    return
+                self._shown = result.stamp
+            self.page.show(result)
+        self._guarded(f'~/{what} (anytime)', work)
+
+    def _final_stamp(self) -> tuple[int, int]:
+        """The stamp of the final result on the page ((-1, -1): none)."""
+        shown, _ = self.page.current()
+        return shown.stamp if shown is not None and not shown.provisional else (-1, -1)
+
+    def _on_robot_description(self, msg: String) -> None:
+        def work() -> None:
+            check_robot_description(msg.data)
+            self.page.set_model(msg.data, f'`{self.suggester}/robot_description`')
+            self.get_logger().info(f'drawing the robot of {self.suggester}/robot_description')
+        self._guarded('~/robot_description', work)
+
+    # -- the suggester's parameters (the page's settings) ------------------------------------
+
+    def _fetch_settings(self) -> None:
+        """Ask the suggester for the settings' values (once it is there)."""
+        if self._settings_asked or not self._suggester_parameters.services_are_ready():
+            return
+        self._settings_asked = True
+
+        def done(future: Any) -> None:
+            try:
+                values = [parameter_value_to_python(v) for v in future.result().values]
+            except Exception:  # noqa: BLE001 - a failed answer: ask again later
+                self._settings_asked = False
+                return
+            with self._lock:
+                self._settings.update(zip(SETTINGS, values))
+                settings = dict(self._settings)
+            self.page.show_settings(settings)
+        self._suggester_parameters.get_parameters(list(SETTINGS), callback=done)
+
+    def _on_parameter_event(self, event: ParameterEvent) -> None:
+        if event.node != self.suggester:
+            return
+        changed = {p.name: parameter_value_to_python(p.value)
+                   for p in (*event.new_parameters, *event.changed_parameters)
+                   if p.name in SETTINGS}
+        if changed:
+            with self._lock:
+                self._settings.update(changed)
+            self.page.show_settings(changed)
+
+    def _apply_settings(self, values: dict[str, Any]) -> None:
+        """Set the suggester's parameters that differ from the page's; say how it took them."""
+        if not self._suggester_parameters.services_are_ready():
+            self.page.settings_answer(f'cannot apply: waiting for {self.suggester}')
+            return
+        with self._lock:
+            known = dict(self._settings)
+        wanted = {k: v for k, v in values.items() if known.get(k) != v}
+        if not wanted:
+            self.page.settings_answer('nothing to change: the suggester has these settings')
+            return
+        names = list(wanted)
+
+        def done(future: Any) -> None:
+            try:
+                results = future.result().results
+            except Exception as exc:  # noqa: BLE001 - the page says why
+                self.page.settings_answer(f'the suggester did not answer: {exc}')
+                return
+            accepted = {n: wanted[n] for n, r in zip(names, results) if r.successful}
+            refused = [f'**{n} = {wanted[n]}** refused: {r.reason}'
+                       for n, r in zip(names, results) if not r.successful]
+            with self._lock:
+                self._settings.update(accepted)
+                settings = dict(self._settings)
+            self.page.show_settings(settings)  # a refused value goes back to the suggester's
+            text = ', '.join(f'{n} = {v}' for n, v in accepted.items())
+            self.page.settings_answer('  \n'.join(
+                ([f'set on {self.suggester}: {text} (from the next request)'] if accepted
+                 else []) + refused))
+        self.page.settings_answer('asking the suggester …')
+        self._suggester_parameters.set_parameters(
+            [Parameter(n, value=v) for n, v in wanted.items()], callback=done)
 
     def _on_exploring_from(self, msg: JointState) -> None:
         with self._centre_changed:
@@ -293,6 +427,10 @@ class PostureOperator(Node):
     def _refresh_status(self) -> None:
         """The page's status line: whether the suggester is there, and its progress."""
         connected = self._suggest_client.service_is_ready()
+        if connected:
+            self._fetch_settings()
+        else:
+            self._settings_asked = False  # a suggester that comes back: its values again
         with self._lock:
             status, received_at = self._status, self._status_at
             self._seen_suggester |= connected

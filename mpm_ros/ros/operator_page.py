@@ -16,15 +16,27 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 import html
+import io
 import math
 from pathlib import Path
 import threading
 from typing import Any
+import warnings
 
 import numpy as np
 import viser
 from viser.extras import ViserUrdf
 import yourdfpy
+
+from mpm_ros.core.types import FloatArray
+from mpm_ros.ros.page_figures import (
+    VIEW_DIRECTION,
+    box_corners,
+    feet_svg,
+    framing,
+    joint_changes_svg,
+)
+from mpm_ros.ros.page_gate import TokenGate
 
 # Colours (RGB 0-255) and opacities of the scene.
 GHOST_RGBA = (0.45, 0.6, 0.95, 0.28)
@@ -79,7 +91,10 @@ class ShownResult:
     """One request's outcome: what the page draws and lists.
 
     ``stamp`` (sec, nanosec) of its messages tells results apart (``run`` counts the requests
-    of one suggester process and starts again when it restarts).
+    of one suggester process and starts again when it restarts). A ``provisional`` result is
+    what a running request has found so far (from ``~/status`` and ``~/postures``);
+    ``settings`` what the request ran with (``strategy``, ``budget_s``, ``nominal_weight``,
+    ``k``, ``explore_mode``), ``soles`` the feet's sole rectangles.
     """
 
     stamp: tuple[int, int]
@@ -93,6 +108,9 @@ class ShownResult:
     explore_from: Mapping[str, float] | None
     error: str | None
     outcome: str
+    provisional: bool = False
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    soles: tuple[Mapping[str, Any], ...] = ()
 
 
 def _floats(values: Any, count: int | None = None) -> tuple[float, ...]:
@@ -122,8 +140,17 @@ def _nominal(summary: Mapping[str, Any]) -> ShownPosture | None:
         return None
 
 
-def assemble_result(summary: Mapping[str, Any], trajectory: Any,
-                    poses: Any) -> ShownResult | None:
+def _settings(summary: Mapping[str, Any]) -> dict[str, Any]:
+    rule = summary.get('suggestion_rule')
+    settings = {key: summary[key] for key in ('strategy', 'budget_s', 'nominal_weight',
+                                               'explore_mode') if summary.get(key) is not None}
+    if isinstance(rule, Mapping) and isinstance(rule.get('k'), int):
+        settings['k'] = rule['k']
+    return settings
+
+
+def assemble_result(summary: Mapping[str, Any], trajectory: Any, poses: Any,
+                    provisional: bool = False) -> ShownResult | None:
     """Combine a ``~/summary`` document with the suggestions and base poses sent with it.
 
     The three travel on different topics; they belong together when the summary's ``stamp``
@@ -161,12 +188,45 @@ def assemble_result(summary: Mapping[str, Any], trajectory: Any,
     elapsed = summary.get('elapsed_s')
     took = f' in {float(elapsed):.1f} s' if isinstance(elapsed, (int, float)) else ''
     outcome = str(error) if error else \
-        f'run {run}: {len(shown)} suggestions from {count} postures{took}'
+        f'run {run}: {len(shown)} suggestions so far from {count} postures' if provisional \
+        else f'run {run}: {len(shown)} suggestions from {count} postures{took}'
+    soles = tuple(o for o in summary.get('soles') or () if isinstance(o, Mapping))
     return ShownResult(stamp=key, run=run, frame_id=str(summary.get('frame_id', '')),
                        postures=count, suggestions=tuple(shown), nominal=_nominal(summary),
                        obstacles=obstacles, support_polygon=polygon,
                        explore_from=dict(explore) if isinstance(explore, Mapping) else None,
-                       error=str(error) if error else None, outcome=outcome)
+                       error=str(error) if error else None, outcome=outcome,
+                       provisional=provisional, settings=_settings(summary), soles=soles)
+
+
+def assemble_anytime(status: Mapping[str, Any], postures: Any, poses: Any) -> ShownResult | None:
+    """What a running request has found so far, from its ``~/status`` and ``~/postures``.
+
+    The status's ``anytime`` part names the suggestions so far as entries (ranks) of the
+    ``~/postures`` and ``~/posture_base_poses`` of its ``stamp`` and carries the scene; None
+    when the messages do not match (yet) or the status has no such part.
+    """
+    anytime = status.get('anytime')
+    if status.get('state') != 'running' or not isinstance(anytime, Mapping):
+        return None
+    stamp = anytime.get('stamp')
+    if not isinstance(stamp, Mapping) or \
+            _stamp(postures.header) != (int(stamp.get('sec', -1)), int(stamp.get('nanosec', -1))):
+        return None
+    try:
+        ranks = [int(item['rank']) for item in anytime.get('suggestions') or ()]
+        points = [postures.points[r - 1] for r in ranks]
+        chosen_poses = [poses.poses[r - 1] for r in ranks]
+    except (IndexError, KeyError, TypeError, ValueError):
+        return None
+    if min(ranks, default=1) < 1:
+        return None
+    trajectory = type(postures)(header=postures.header, joint_names=postures.joint_names,
+                                points=points)
+    pose_array = type(poses)(header=poses.header, poses=chosen_poses)
+    summary = dict(anytime, run=status.get('run'), postures=status.get('postures'),
+                   strategy=status.get('strategy'), budget_s=status.get('budget_s'))
+    return assemble_result(summary, trajectory, pose_array, provisional=True)
 
 
 # -- text of the page --------------------------------------------------------------------------
@@ -189,6 +249,15 @@ def _closest(details: Mapping[str, Any]) -> str:
     return f'{1000.0 * float(distance):.0f} mm' if isinstance(distance, (int, float)) else '–'
 
 
+def joint_changes(posture: ShownPosture, nominal: ShownPosture | None) -> list[tuple[str, float]]:
+    """Every joint's change from the nominal (name, rad), largest first; empty without one."""
+    if nominal is None:
+        return []
+    reference = nominal.joints()
+    return sorted(((n, v - reference[n]) for n, v in posture.joints().items()
+                   if n in reference), key=lambda c: -abs(c[1]))
+
+
 def changes_text(posture: ShownPosture, nominal: ShownPosture | None, count: int = 3) -> str:
     """The largest joint changes from the nominal, in degrees: ``fl_hip_pitch +35°, ...``.
 
@@ -203,10 +272,8 @@ def changes_text(posture: ShownPosture, nominal: ShownPosture | None, count: int
                 pairs.append((str(item[0]), float(item[1])))
             except (IndexError, TypeError, ValueError):
                 continue
-    elif nominal is not None:
-        reference = nominal.joints()
-        pairs = sorted(((n, v - reference[n]) for n, v in posture.joints().items()
-                        if n in reference), key=lambda c: -abs(c[1]))
+    else:
+        pairs = joint_changes(posture, nominal)
     if not pairs:
         return '–'
     return ', '.join(f'{name} {math.degrees(change):+.0f}°' for name, change in pairs[:count])
@@ -224,11 +291,31 @@ def _field_text(value: Any) -> str:
     return str(value)
 
 
+def settings_text(result: ShownResult) -> str:
+    """What a request ran with, in a few words: ``mpm · 2 s · w 0 · k 8``."""
+    settings = result.settings
+    parts = []
+    if settings.get('strategy') == 'local':
+        parts.append('neighbours of the chosen posture')
+    elif settings.get('strategy'):
+        parts.append(str(settings['strategy']))
+    if isinstance(settings.get('budget_s'), (int, float)):
+        parts.append(f'{float(settings["budget_s"]):g} s')
+    if isinstance(settings.get('nominal_weight'), (int, float)):
+        parts.append(f'w {float(settings["nominal_weight"]):g}')
+    if isinstance(settings.get('k'), int):
+        parts.append(f'k {settings["k"]}')
+    return ' · '.join(parts)
+
+
 def figures_markdown(posture: ShownPosture, nominal: ShownPosture | None) -> str:
     """The figures the operator compares: cost and its share, joint changes, closest distance."""
+    near = posture.details.get('from_centre_rad')
+    nearness = f' · **{float(near):.2f} rad** from the chosen posture' \
+        if isinstance(near, (int, float)) else ''
     return '  \n'.join([
         f'**cost** {_cost(posture.cost)} (N·m)² · **{_share(posture.details)}** of the '
-        'nominal cost',
+        f'nominal cost{nearness}',
         f'**largest changes** {changes_text(posture, nominal)}',
         f'**closest distance** {_closest(posture.details)}'])
 
@@ -266,6 +353,16 @@ def suggestions_table(result: ShownResult, index: int,
 
 # -- the page ----------------------------------------------------------------------------------
 
+VIEW_MODES = ('over the nominal', 'side by side', 'alone')
+NEXT_ONE = 'the next suggestion'
+THE_NOMINAL = 'the nominal'
+SIDE_BY_SIDE_GAP_M = 0.25  # between the two robots of the side-by-side view
+PANEL_PX = 420  # the control panel covers this much of the view's right side
+DEFAULT_VIEW_PX = (1280, 860)  # a tab that has not reported its size yet
+CAMERA_FOV_RAD = math.radians(45.0)
+SETTINGS = ('time_budget', 'strategy', 'nominal_weight', 'suggestions')
+STRATEGY_CHOICES = ('mpm', 'nominal', 'uniform', 'auto')
+
 
 def load_urdf(path: Path) -> yourdfpy.URDF:
     """Load a URDF for drawing (visual geometry; meshes resolved beside the file)."""
@@ -275,31 +372,66 @@ def load_urdf(path: Path) -> yourdfpy.URDF:
                                                        dir=str(path.parent)))
 
 
+def load_urdf_text(text: str, base: Path) -> yourdfpy.URDF:
+    """Load URDF text (a ``robot_description``) for drawing; relative meshes from ``base``."""
+    return yourdfpy.URDF.load(io.BytesIO(text.encode()), build_scene_graph=True,
+                              load_meshes=True, build_collision_scene_graph=False,
+                              load_collision_meshes=False,
+                              filename_handler=partial(yourdfpy.filename_handler_magic,
+                                                       dir=str(base)))
+
+
 def _wxyz(xyzw: Sequence[float]) -> tuple[float, float, float, float]:
     x, y, z, w = xyzw
     return (float(w), float(x), float(y), float(z))
 
 
+def _rotation(xyzw: Sequence[float]) -> FloatArray:
+    """The rotation matrix of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = (float(v) for v in xyzw)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 Callback = Callable[[], None]
 PostureCallback = Callable[[ShownPosture], None]
+SettingsCallback = Callable[[dict[str, Any]], None]
+
+
+def _ignore_settings(values: dict[str, Any]) -> None:
+    return None
 
 
 @dataclass
 class PageCallbacks:
-    """What the buttons ask the node to do."""
+    """What the buttons ask the node to do (``apply_settings``: the suggester's parameters)."""
 
     select: PostureCallback
     more_like_this: PostureCallback
     suggest_again: Callback
     around_nominal: Callback
+    apply_settings: SettingsCallback = _ignore_settings
+
+
+@dataclass
+class _Drawn:
+    """One robot of the scene: its frame (the base pose) and its URDF drawing."""
+
+    frame: Any
+    urdf: ViserUrdf
+    model: yourdfpy.URDF
 
 
 class OperatorPage:
     """The viser server, its scene and its controls (module docstring)."""
 
     def __init__(self, urdf_path: Path, callbacks: PageCallbacks, host: str = '127.0.0.1',
-                 port: int = 8080) -> None:
+                 port: int = 8080, token: str | None = None) -> None:
         """Start the web server on ``host:port`` (the next free port if it is taken; 0: any).
+
+        With a ``token`` the page listens behind a :class:`~mpm_ros.ros.page_gate.TokenGate`
+        on ``host:port`` (viser itself on 127.0.0.1, a free port): every request needs it.
 
         Raises:
             OSError: the server cannot listen.
@@ -314,27 +446,44 @@ class OperatorPage:
         self._said = 0
         self._shown_scene: tuple[int, int] | None = None
         self._obstacle_handles: list[Any] = []
-        suggestion_urdf, ghost_urdf = load_urdf(urdf_path), load_urdf(urdf_path)
-        self.joint_names = tuple(suggestion_urdf.actuated_joint_names)
+        self._framed = False
+        self._stepped = False  # the operator stepped through the result on screen
+        self.token = token
+        self._urdf_base = urdf_path.parent
+        self._model_source = urdf_path.read_text()  # the URDF text drawn
+        first = load_urdf(urdf_path)
 
-        self.server = viser.ViserServer(host=host, port=port, label='mpm_ros operator',
+        self.gate: TokenGate | None = None
+        self.server = viser.ViserServer(host='127.0.0.1' if token else host,
+                                        port=0 if token else port, label='mpm_ros operator',
                                         verbose=False)
+        if token:
+            try:
+                self.gate = TokenGate(host, port, self.server.get_port(), token)
+            except OSError:
+                self.server.stop()
+                raise
         scene = self.server.scene
         scene.set_up_direction('+z')
+        self.server.initial_camera.fov = CAMERA_FOV_RAD
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
-        scene.add_grid('/ground', width=6.0, height=6.0, cell_size=0.25, section_size=1.0)
-        self._ghost_frame = scene.add_frame('/nominal', show_axes=False, visible=False)
-        self._ghost = ViserUrdf(self.server, ghost_urdf, root_node_name='/nominal',
-                                mesh_color_override=GHOST_RGBA)
-        self._robot_frame = scene.add_frame('/suggestion', show_axes=False, visible=False)
-        self._robot = ViserUrdf(self.server, suggestion_urdf, root_node_name='/suggestion')
+        scene.add_grid('/ground', width=8.0, height=8.0, cell_size=0.25, section_size=1.0)
         self._support: Any = None
+        self._drawn: dict[str, _Drawn] = {}
+        self._labels = {name: scene.add_label(f'/labels/{name}', '', visible=False,
+                                              anchor='bottom-center')
+                        for name in ('suggestion', 'compare')}
+        self.joint_names: tuple[str, ...] = ()
+        self.model_text = ''
+        self._build_robots([first, load_urdf(urdf_path), load_urdf(urdf_path)],
+                           f'robot_config (`{urdf_path.name}`)')
 
         gui = self.server.gui
         gui.configure_theme(control_width='large', show_share_button=False)
         gui.add_markdown('**Posture suggestions**')
         self._status = gui.add_markdown('waiting for the posture suggester …')
+        self._model = gui.add_markdown(self.model_text)
         self._current = gui.add_markdown('no suggestions yet')
         self._figures = gui.add_markdown('')
         self._stepper = gui.add_button_group('Suggestion', ('Previous', 'Next'),
@@ -344,14 +493,40 @@ class OperatorPage:
             hint='publish this posture on ~/selected_posture (Enter)')
         self._more_button = gui.add_button(
             'More like this', icon=viser.Icon.ZOOM_IN,
-            hint='sample the next runs around this posture and ask for suggestions')
+            hint="ask for this posture's neighbours (centre the next runs on it)")
         self._again_button = gui.add_button('Suggest again', icon=viser.Icon.REFRESH,
                                             hint='ask for new suggestions (same centre)')
         self._nominal_button = gui.add_button(
             'Around the nominal', icon=viser.Icon.HOME, color='gray',
             hint='sample around the nominal again and ask for suggestions')
         self._message = gui.add_markdown('')
-        self._table = gui.add_html('')
+        with gui.add_folder('Look before choosing', expand_by_default=True):
+            self._view = gui.add_dropdown('View', VIEW_MODES, initial_value=VIEW_MODES[0],
+                                          hint='the suggestion over the nominal (a blue '
+                                          'ghost), beside another one, or alone')
+            self._compare = gui.add_dropdown('Beside it', (NEXT_ONE, THE_NOMINAL),
+                                             initial_value=NEXT_ONE, visible=False)
+            self._frame_button = gui.add_button('Frame the robot', icon=viser.Icon.FOCUS_2,
+                                                color='gray')
+        tabs = gui.add_tab_group()
+        with tabs.add_tab('Joint changes', viser.Icon.CHART_BAR):
+            self._changes = gui.add_html('')
+        with tabs.add_tab('Feet loads', viser.Icon.SHOE):
+            self._feet = gui.add_html('')
+        with tabs.add_tab('All suggestions', viser.Icon.LIST):
+            self._table = gui.add_html('')
+        with gui.add_folder('Settings of the suggester', expand_by_default=False):
+            self._budget = gui.add_number('Time budget (s)', 2.0, step=0.1,
+                                          hint="the suggester's time_budget")
+            self._strategy = gui.add_dropdown('Strategy', STRATEGY_CHOICES,
+                                              initial_value='mpm',
+                                              hint="the suggester's strategy")
+            self._weight = gui.add_number('Closeness weight', 0.0, step=10.0,
+                                          hint='nominal_weight, (N·m)² per rad²: postures '
+                                          'nearer the nominal')
+            self._k = gui.add_number('Suggestions (k)', 8, step=1, hint='suggestions')
+            self._apply = gui.add_button('Apply settings', icon=viser.Icon.DEVICE_FLOPPY)
+            self._settings_message = gui.add_markdown('')
         with gui.add_folder('More about this posture', expand_by_default=False):
             self._more = gui.add_markdown('')
         self._stepper.on_click(
@@ -360,6 +535,10 @@ class OperatorPage:
         self._more_button.on_click(lambda _: self._more_like_this())
         self._again_button.on_click(lambda _: self._callbacks.suggest_again())
         self._nominal_button.on_click(lambda _: self._callbacks.around_nominal())
+        self._view.on_update(lambda _: self._view_changed())
+        self._compare.on_update(lambda _: self._view_changed())
+        self._frame_button.on_click(lambda _: self.frame())
+        self._apply.on_click(lambda _: self._callbacks.apply_settings(self.settings()))
         for key, step in (('arrowleft', -1), ('arrowup', -1), ('arrowright', 1),
                           ('arrowdown', 1)):
             command = gui.add_command('Previous suggestion' if step < 0 else 'Next suggestion',
@@ -367,27 +546,98 @@ class OperatorPage:
             command.on_trigger(partial(self._step_on_key, step))
         gui.add_command('Select this suggestion', hotkey='enter').on_trigger(
             lambda _: self._select())
+        self.server.on_client_connect(self._frame_client)
 
     @property
     def url(self) -> str:
-        """Where the page is served."""
-        host = self.server.get_host()
-        shown = '127.0.0.1' if host in ('0.0.0.0', '') else host
-        return f'http://{shown}:{self.server.get_port()}'
+        """Where the page is served (with its token, when it has one)."""
+        host = self.gate.host if self.gate is not None else self.server.get_host()
+        port = self.gate.port if self.gate is not None else self.server.get_port()
+        shown = '127.0.0.1' if host in ('0.0.0.0', '', '::') else host
+        shown = f'[{shown}]' if ':' in shown else shown
+        return f'http://{shown}:{port}/' + (f'?token={self.token}' if self.token else '')
 
     def stop(self) -> None:
-        """Stop the web server."""
+        """Stop the web server (and its gate)."""
+        if self.gate is not None:
+            self.gate.stop()
         self.server.stop()
+
+    # -- the robot model -----------------------------------------------------------------------
+
+    def _build_robots(self, models: Sequence[yourdfpy.URDF], where: str) -> None:
+        """Draw the suggestion, the nominal ghost and the robot beside it with these models."""
+        with warnings.catch_warnings():
+            # ViserUrdf removes each node, children after their parents: already gone.
+            warnings.simplefilter('ignore', UserWarning)
+            for drawn in self._drawn.values():
+                drawn.urdf.remove()
+        scene = self.server.scene
+        self._drawn = {}
+        for name, model in zip(('suggestion', 'nominal', 'compare'), models):
+            frame = self._drawn[name].frame if name in self._drawn else \
+                scene.add_frame(f'/{name}', show_axes=False, visible=False)
+            self._drawn[name] = _Drawn(frame, ViserUrdf(
+                self.server, model, root_node_name=f'/{name}',
+                mesh_color_override=GHOST_RGBA if name == 'nominal' else None), model)
+        self.joint_names = tuple(models[0].actuated_joint_names)
+        name = models[0].robot.name if models[0].robot is not None else '?'
+        self.model_text = (f'model: **{html.escape(str(name))}** ({len(self.joint_names)} '
+                           f'joints) from {where}')
+
+    def set_model(self, text: str, where: str) -> None:
+        """Draw the robot from URDF ``text`` (the suggester's ``robot_description``).
+
+        Relative mesh paths are resolved from the page's own URDF's folder.
+
+        Raises:
+            ValueError: the URDF cannot be loaded (the model drawn stays).
+
+        """
+        if text == self._model_source:
+            with self._lock:
+                self.model_text = self.model_text.split(' from ', 1)[0] + f' from {where}'
+                self._model.content = self.model_text
+            return
+        try:
+            models = [load_urdf_text(text, self._urdf_base) for _ in range(3)]
+        except Exception as exc:  # noqa: BLE001 - yourdfpy and lxml raise many kinds
+            raise ValueError(f'the robot_description cannot be drawn: {exc}') from exc
+        with self._lock:
+            self._model_source = text
+            self._build_robots(models, where)
+            self._model.content = self.model_text
+            self._shown_scene = None
+            self._framed = False
+            self._render_scene()
+            self._render_current()
 
     # -- what the node tells the page --------------------------------------------------------
 
     def show(self, result: ShownResult) -> None:
-        """Show a new result from its cheapest suggestion."""
+        """Show a new result from its cheapest suggestion (nearest, for neighbours).
+
+        While a request runs its provisional results follow one another: once the operator has
+        stepped to another suggestion, the posture on screen stays on screen when the next
+        result still suggests it.
+        """
         with self._lock:
+            index = 0
+            previous = self._result
+            if previous is not None and previous.provisional and result.run == previous.run \
+                    and previous.suggestions and self._stepped:
+                kept = previous.suggestions[self._index].positions
+                index = next((i for i, p in enumerate(result.suggestions)
+                              if p.positions == kept), 0)
+            else:
+                self._stepped = False
             self._result = result
-            self._index = 0
+            self._index = index
+            self._refresh_compare_options()
             self._render_scene()
             self._render_current()
+            if not self._framed:
+                self._frame_all()
 
     def status(self, text: str) -> None:
         """Set the status line (connection, progress)."""
@@ -419,6 +669,27 @@ class OperatorPage:
             self._selected = (result.stamp, rank)
             self._render_current()
 
+    def show_settings(self, values: Mapping[str, Any]) -> None:
+        """Put the suggester's parameter values (by name) in the settings controls."""
+        with self._lock:
+            for name, handle, kind in (('time_budget', self._budget, float),
+                                       ('nominal_weight', self._weight, float),
+                                       ('suggestions', self._k, int)):
+                if isinstance(values.get(name), (int, float)):
+                    _set(handle, kind(values[name]))
+            if values.get('strategy') in STRATEGY_CHOICES:
+                _set(self._strategy, values['strategy'])
+
+    def settings(self) -> dict[str, Any]:
+        """The settings controls' values, as the suggester's parameters (name: value)."""
+        return {'time_budget': float(self._budget.value), 'strategy': str(self._strategy.value),
+                'nominal_weight': float(self._weight.value),
+                'suggestions': int(round(float(self._k.value)))}
+
+    def settings_answer(self, text: str) -> None:
+        """Say how the suggester took the settings (accepted, or each refusal's reason)."""
+        self._settings_message.content = text
+
     # -- controls ----------------------------------------------------------------------------
 
     def step(self, delta: int) -> None:
@@ -429,25 +700,38 @@ class OperatorPage:
                 self.say('no suggestions to step through yet')
                 return
             self._index = (self._index + delta) % len(result.suggestions)
+            self._stepped = True
             self._render_current()
 
     def press(self, control: str) -> None:
         """Do what a control of the page does, as if clicked (for scripts and tests).
 
         Args:
-            control: 'previous', 'next', 'select', 'more', 'again' or 'nominal'.
+            control: 'previous', 'next', 'select', 'more', 'again', 'nominal', 'frame' or
+                'apply'.
 
         """
         actions: dict[str, Callable[[], None]] = {
             'previous': lambda: self.step(-1), 'next': lambda: self.step(1),
             'select': self._select, 'more': self._more_like_this,
-            'again': self._callbacks.suggest_again, 'nominal': self._callbacks.around_nominal}
+            'again': self._callbacks.suggest_again, 'nominal': self._callbacks.around_nominal,
+            'frame': self.frame,
+            'apply': lambda: self._callbacks.apply_settings(self.settings())}
         actions[control]()
 
     def texts(self) -> dict[str, str]:
-        """The page's text lines as every browser shows them: status, current, message."""
+        """The page's text lines as every browser shows them."""
         return {'status': self._status.content, 'current': self._current.content,
-                'message': self._message.content}
+                'message': self._message.content, 'model': self._model.content,
+                'settings': self._settings_message.content, 'changes': self._changes.content,
+                'feet': self._feet.content}
+
+    def set_view(self, mode: str, beside: str = NEXT_ONE) -> None:
+        """Choose the view (one of :data:`VIEW_MODES`) and what stands beside the suggestion."""
+        with self._lock:
+            _set(self._view, mode)
+            _set(self._compare, beside)
+            self._view_changed()
 
     def _step_on_key(self, delta: int, _: Any) -> None:
         self.step(delta)
@@ -471,26 +755,90 @@ class OperatorPage:
         if posture is not None:
             self._callbacks.more_like_this(posture)
 
+    def _view_changed(self) -> None:
+        with self._lock:
+            self._compare.visible = self._view.value == 'side by side'
+            self._render_current()
+            self._frame_all()
+
+    def _refresh_compare_options(self) -> None:
+        result = self._result
+        count = len(result.suggestions) if result is not None else 0
+        options = (NEXT_ONE, THE_NOMINAL, *(f'suggestion {i + 1}' for i in range(count)))
+        if self._compare.value not in options:
+            _set(self._compare, NEXT_ONE)
+        self._compare.options = options
+
+    # -- the camera --------------------------------------------------------------------------
+
+    def frame(self) -> None:
+        """Point every tab's camera so that the robot fills most of the view's height."""
+        with self._lock:
+            self._frame_all()
+
+    def _shown_points(self) -> FloatArray | None:
+        """Corners of the boxes around the robots drawn (world, m); None before a result."""
+        points = []
+        for drawn in self._drawn.values():
+            if not drawn.frame.visible:
+                continue
+            bounds = drawn.model.scene.bounds if drawn.model.scene is not None else None
+            if bounds is None:
+                continue
+            corners = box_corners(np.asarray(bounds[0]), np.asarray(bounds[1]))
+            rotation = _rotation(_xyzw(drawn.frame.wxyz))
+            points.append(corners @ rotation.T + np.asarray(drawn.frame.position))
+        return np.vstack(points) if points else None
+
+    def _frame_all(self) -> None:
+        points = self._shown_points()
+        if points is None:
+            return
+        self._framed = True
+        position, look_at = framing(points, CAMERA_FOV_RAD, *DEFAULT_VIEW_PX, panel_px=PANEL_PX)
+        self.server.initial_camera.position = tuple(position)
+        self.server.initial_camera.look_at = tuple(look_at)
+        for client in self.server.get_clients().values():
+            self._frame_client(client, points)
+
+    def _frame_client(self, client: Any, points: FloatArray | None = None) -> None:
+        """One tab's camera, for its own size (a tab that has not reported one: the default)."""
+        with self._lock:
+            points = points if points is not None else self._shown_points()
+        if points is None:
+            return
+        try:
+            size = (client.camera.image_width, client.camera.image_height)
+        except AssertionError:  # the tab has not reported its camera yet
+            size = DEFAULT_VIEW_PX
+        if not all(size):
+            size = DEFAULT_VIEW_PX
+        position, look_at = framing(points, CAMERA_FOV_RAD, *size, panel_px=PANEL_PX)
+        try:
+            client.camera.fov = CAMERA_FOV_RAD
+            client.camera.position = tuple(position)
+            client.camera.look_at = tuple(look_at)
+        except AssertionError:
+            pass  # not reported yet: it starts from the initial camera, framed the same way
+
     # -- drawing -----------------------------------------------------------------------------
 
-    def _configure(self, urdf: ViserUrdf, frame: Any, posture: ShownPosture,
-                   reference: Mapping[str, float]) -> None:
+    def _configure(self, drawn: _Drawn, posture: ShownPosture, reference: Mapping[str, float],
+                   offset: Sequence[float] | FloatArray = (0.0, 0.0, 0.0)) -> None:
         values = posture.joints()
-        urdf.update_cfg(np.array([values.get(n, reference.get(n, 0.0))
-                                  for n in self.joint_names]))
-        frame.position = posture.base_position
-        frame.wxyz = _wxyz(posture.base_orientation_xyzw)
-        frame.visible = True
+        drawn.urdf.update_cfg(np.array([values.get(n, reference.get(n, 0.0))
+                                        for n in self.joint_names]))
+        drawn.frame.position = tuple(np.asarray(posture.base_position) + np.asarray(offset))
+        drawn.frame.wxyz = _wxyz(posture.base_orientation_xyzw)
+        drawn.frame.visible = True
 
     def _render_scene(self) -> None:
-        """Nominal ghost, obstacles and support polygon of the result (once per result)."""
+        """Obstacles and support polygon of the result (once per result)."""
         result = self._result
         if result is None or result.stamp == self._shown_scene:
             return
         self._shown_scene = result.stamp
         scene = self.server.scene
-        if result.nominal is not None:
-            self._configure(self._ghost, self._ghost_frame, result.nominal, {})
         for handle in self._obstacle_handles:
             handle.remove()
         self._obstacle_handles = []
@@ -528,33 +876,115 @@ class OperatorPage:
                                       **common)  # type: ignore[arg-type]
         return None
 
+    def _beside(self, result: ShownResult) -> tuple[ShownPosture | None, str]:
+        """What stands beside the suggestion in the side-by-side view, and its label."""
+        choice = self._compare.value
+        if choice == THE_NOMINAL:
+            return result.nominal, 'the nominal'
+        if choice == NEXT_ONE:
+            if len(result.suggestions) == 1:
+                return result.nominal, 'the nominal'
+            other = (self._index + 1) % len(result.suggestions)
+        else:
+            other = int(str(choice).rsplit(' ', 1)[1]) - 1
+        if not 0 <= other < len(result.suggestions):
+            return None, ''
+        return result.suggestions[other], f'suggestion {other + 1}'
+
+    def _render_robots(self, result: ShownResult, posture: ShownPosture) -> None:
+        reference = result.nominal.joints() if result.nominal is not None else {}
+        mode = self._view.value
+        suggestion, ghost, compare = (self._drawn[n] for n in ('suggestion', 'nominal',
+                                                               'compare'))
+        self._configure(suggestion, posture, reference)
+        ghost.frame.visible = compare.frame.visible = False
+        for label in self._labels.values():
+            label.visible = False
+        if mode == 'over the nominal' and result.nominal is not None:
+            self._configure(ghost, result.nominal, {})
+        elif mode == 'side by side':
+            other, text = self._beside(result)
+            if other is None:
+                return
+            # Beside it as the camera sees it: along the view's horizontal right.
+            right = np.cross(-np.asarray(VIEW_DIRECTION, dtype=float), (0.0, 0.0, 1.0))
+            right /= np.linalg.norm(right)
+            width = self._width(suggestion, right)
+            self._configure(compare, other, reference)
+            offset = right * ((width + self._width(compare, right)) / 2 + SIDE_BY_SIDE_GAP_M)
+            self._configure(compare, other, reference, offset)
+            top = float(self._shown_points_of(suggestion)[:, 2].max()) + 0.1
+            for name, base, content in (
+                    ('suggestion', posture.base_position,
+                     f'suggestion {self._index + 1}'),
+                    ('compare', np.asarray(other.base_position) + np.asarray(offset), text)):
+                label = self._labels[name]
+                label.text = content
+                label.position = (float(base[0]), float(base[1]), top)
+                label.visible = True
+
+    def _shown_points_of(self, drawn: _Drawn) -> FloatArray:
+        bounds = drawn.model.scene.bounds
+        corners = box_corners(np.asarray(bounds[0]), np.asarray(bounds[1]))
+        return corners @ _rotation(_xyzw(drawn.frame.wxyz)).T + np.asarray(drawn.frame.position)
+
+    def _width(self, drawn: _Drawn, along: FloatArray) -> float:
+        """The robot's extent along the unit vector ``along`` at its current posture, m."""
+        extent = self._shown_points_of(drawn) @ along
+        return float(extent.max() - extent.min())
+
     def _render_current(self) -> None:
-        """The robot in the current suggestion, its details and the table."""
+        """The robot in the current suggestion, its details, the pictures and the table."""
         result = self._result
         if result is None:
             return
         if not result.suggestions:
-            self._robot_frame.visible = False
-            self._current.content = f'**no suggestions** ({result.outcome})'
-            self._figures.content = ''
+            for drawn in self._drawn.values():
+                drawn.frame.visible = False
+            for label in self._labels.values():
+                label.visible = False
+            waiting = ' (searching …)' if result.provisional else ''
+            settings = settings_text(result)
+            self._current.content = f'**no suggestions**{waiting} ({result.outcome})' + (
+                f'  \n<small>{html.escape(settings)}</small>' if settings else '')
+            self._figures.content = self._changes.content = self._feet.content = ''
             self._more.content = ''
             self._table.content = ''
             return
         posture = result.suggestions[self._index]
-        reference = result.nominal.joints() if result.nominal is not None else {}
-        self._configure(self._robot, self._robot_frame, posture, reference)
+        self._render_robots(result, posture)
         missing = [n for n in posture.joint_names if n not in self.joint_names]
-        centre = ' · sampled around a chosen posture' if result.explore_from else ''
-        warning = ("  \n⚠ joints the page's URDF does not have: " + ', '.join(missing[:4])
+        neighbours = result.settings.get('strategy') == 'local'
+        centre = ' · neighbours of the chosen posture' if neighbours else \
+            ' · sampled around a chosen posture' if result.explore_from else ''
+        so_far = ' · **so far** (the run goes on)' if result.provisional else ''
+        warning = ("  \n⚠ joints the page's model does not have: " + ', '.join(missing[:4])
                    if missing else '')
+        settings = settings_text(result)
         self._current.content = (
             f'**Suggestion {self._index + 1} of {len(result.suggestions)}** · posture '
-            f'#{posture.rank} of {result.postures} · run {result.run}{centre}{warning}')
+            f'#{posture.rank} of {result.postures} · run {result.run}{centre}{so_far}'
+            + (f'  \n<small>{html.escape(settings)}</small>' if settings else '') + warning)
         self._figures.content = figures_markdown(posture, result.nominal)
+        self._changes.content = joint_changes_svg(joint_changes(posture, result.nominal))
+        details = posture.details.get('posture')
+        feet = details.get('feet') if isinstance(details, Mapping) else None
+        self._feet.content = feet_svg(feet, result.soles) if isinstance(feet, Sequence) else ''
         self._more.content = more_markdown(posture)
         self._table.content = suggestions_table(result, self._index, self._selected)
 
 
-__all__ = ['OperatorPage', 'PageCallbacks', 'ShownPosture', 'ShownResult', 'assemble_result',
-           'changes_text', 'figures_markdown', 'load_urdf', 'more_markdown',
-           'suggestions_table']
+def _set(handle: Any, value: Any) -> None:
+    """Set a control's value (what every tab shows; its update callbacks see no client)."""
+    handle.value = value
+
+
+def _xyzw(wxyz: Sequence[float]) -> tuple[float, float, float, float]:
+    w, x, y, z = wxyz
+    return (float(x), float(y), float(z), float(w))
+
+
+__all__ = ['NEXT_ONE', 'THE_NOMINAL', 'VIEW_MODES', 'OperatorPage', 'PageCallbacks',
+           'ShownPosture', 'ShownResult', 'assemble_anytime', 'assemble_result', 'changes_text',
+           'figures_markdown', 'joint_changes', 'load_urdf', 'load_urdf_text', 'more_markdown',
+           'settings_text', 'suggestions_table']
