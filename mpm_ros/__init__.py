@@ -19,6 +19,7 @@ from mpm_ros.core import (
     LocalSolve,
     Minimum,
     MpmError,
+    Neighbourhood,
     Obstacle,
     Posture,
     PostureProblem,
@@ -50,7 +51,8 @@ __version__ = '0.1.0'
 
 __all__ = [
     'STRATEGIES', 'Certificate', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError',
-    'InvalidInputError', 'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture',
+    'InvalidInputError', 'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Neighbourhood',
+    'Obstacle', 'Posture',
     'PostureProblem', 'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError',
     'RunConfig', 'RunResult', 'RunStats', 'Search', 'SelectionRule', 'SlsqpSettings',
     'SlsqpSolver', 'SqpResult', 'SqpSettings', 'SqpSolver', 'Suggestion', '__version__', 'certify',

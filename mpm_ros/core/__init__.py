@@ -25,6 +25,7 @@ from mpm_ros.core.problem import PostureProblem, PostureSpec, ProblemSettings
 from mpm_ros.core.robot import RobotModel, default_config_path, load_robot_config
 from mpm_ros.core.search import RunConfig, RunResult, RunStats, Search, run_search
 from mpm_ros.core.selection import (
+    Neighbourhood,
     SelectionRule,
     Suggestion,
     select_minima,
@@ -36,7 +37,8 @@ from mpm_ros.core.strategies import STRATEGIES, LocalSolve
 
 __all__ = [
     'STRATEGIES', 'Certificate', 'ConfigError', 'FunctionSpec', 'InfeasibleNominalError',
-    'InvalidInputError', 'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Obstacle', 'Posture',
+    'InvalidInputError', 'Kinematics', 'LocalSolve', 'Minimum', 'MpmError', 'Neighbourhood',
+    'Obstacle', 'Posture',
     'PostureProblem', 'PostureSpec', 'ProblemSettings', 'RobotModel', 'RobotModelError',
     'RunConfig', 'RunResult', 'RunStats', 'Search', 'SelectionRule', 'SlsqpSettings',
     'SlsqpSolver', 'SqpResult', 'SqpSettings', 'SqpSolver', 'Suggestion', 'certify',

@@ -187,11 +187,11 @@ class LocalSampling(NominalSampling):
     """Neighbours of a chosen posture: perturb it by σ (20° by default), no maximization.
 
     The start rule of nominal sampling around the chosen posture (the origin). Measured on
-    WAREC-1 (:file:`docs/benchmarks/explore_from.py`): at 10° most starts fall back into the
-    chosen posture's own basin; at 20° about half do and the others reach the nearest distinct
-    minima, fewer of them farther than at 30°. What makes the run local is the search's (it
-    leaves out every minimum that is the chosen posture again) and the selection's (the
-    suggestions are the nearest of the others: :mod:`mpm_ros.core.selection`).
+    WAREC-1 (``docs/benchmarks/neighbours.py``, 30 solves around each of two suggestions): at
+    10° 27-29 of 30 solves fall back into the chosen posture's own basin, at 20° 13-14, at 30°
+    5-6; the nearest distinct minimum lay 1-3 rad away whatever σ. What makes the run local is
+    the search's (it leaves out every minimum that is the chosen posture again) and the
+    selection's (the suggestions are the nearest of the others: :mod:`mpm_ros.core.selection`).
     """
 
     name: ClassVar[str] = 'local'
