@@ -546,7 +546,7 @@ class OperatorPage:
             command.on_trigger(partial(self._step_on_key, step))
         gui.add_command('Select this suggestion', hotkey='enter').on_trigger(
             lambda _: self._select())
-        self.server.on_client_connect(self._frame_client)
+        self.server.on_client_connect(self._frame_on_first_report)
 
     @property
     def url(self) -> str:
@@ -619,7 +619,8 @@ class OperatorPage:
 
         While a request runs its provisional results follow one another: once the operator has
         stepped to another suggestion, the posture on screen stays on screen when the next
-        result still suggests it.
+        result still suggests it. The cameras frame the robot again at a request's first result
+        and at its final one, each from the angle its tab looks from.
         """
         with self._lock:
             index = 0
@@ -636,8 +637,11 @@ class OperatorPage:
             self._refresh_compare_options()
             self._render_scene()
             self._render_current()
-            if not self._framed:
-                self._frame_all()
+            # A new request's first result, and its final one: the postures may stand taller
+            # or wider than those framed (the operator's viewing angle is kept).
+            if not self._framed or previous is None or result.run != previous.run or \
+                    not result.provisional:
+                self._frame_all(keep_angle=self._framed)
 
     def status(self, text: str) -> None:
         """Set the status line (connection, progress)."""
@@ -772,9 +776,12 @@ class OperatorPage:
     # -- the camera --------------------------------------------------------------------------
 
     def frame(self) -> None:
-        """Point every tab's camera so that the robot fills most of the view's height."""
+        """Point every tab's camera so that the robot fills most of the view's height.
+
+        From the default angle (front right, above), whatever angle the tab had.
+        """
         with self._lock:
-            self._frame_all()
+            self._frame_all(keep_angle=False)
 
     def _shown_points(self) -> FloatArray | None:
         """Corners of the boxes around the robots drawn (world, m); None before a result."""
@@ -790,7 +797,7 @@ class OperatorPage:
             points.append(corners @ rotation.T + np.asarray(drawn.frame.position))
         return np.vstack(points) if points else None
 
-    def _frame_all(self) -> None:
+    def _frame_all(self, keep_angle: bool = False) -> None:
         points = self._shown_points()
         if points is None:
             return
@@ -799,21 +806,42 @@ class OperatorPage:
         self.server.initial_camera.position = tuple(position)
         self.server.initial_camera.look_at = tuple(look_at)
         for client in self.server.get_clients().values():
-            self._frame_client(client, points)
+            self._frame_client(client, points, keep_angle)
 
-    def _frame_client(self, client: Any, points: FloatArray | None = None) -> None:
-        """One tab's camera, for its own size (a tab that has not reported one: the default)."""
+    def _frame_on_first_report(self, client: Any) -> None:
+        """Frame a new tab once it has said how large its view is (its first camera report)."""
+        framed = threading.Event()
+
+        def first_report(_: Any) -> None:
+            if not framed.is_set():
+                framed.set()
+                self._frame_client(client)
+        client.camera.on_update(first_report)
+
+    def _frame_client(self, client: Any, points: FloatArray | None = None,
+                      keep_angle: bool = False) -> None:
+        """One tab's camera, for its own size (a tab that has not reported one: the default).
+
+        ``keep_angle``: seen from the direction the tab looks from now, not the default one.
+        """
         with self._lock:
             points = points if points is not None else self._shown_points()
         if points is None:
             return
+        direction: Sequence[float] | FloatArray = VIEW_DIRECTION
         try:
             size = (client.camera.image_width, client.camera.image_height)
+            if keep_angle:
+                direction = np.asarray(client.camera.position) - np.asarray(
+                    client.camera.look_at)
         except AssertionError:  # the tab has not reported its camera yet
             size = DEFAULT_VIEW_PX
         if not all(size):
             size = DEFAULT_VIEW_PX
-        position, look_at = framing(points, CAMERA_FOV_RAD, *size, panel_px=PANEL_PX)
+        if np.linalg.norm(np.cross(np.asarray(direction, dtype=float), (0.0, 0.0, 1.0))) < 1e-6:
+            direction = VIEW_DIRECTION  # straight down (or up): no horizontal right
+        position, look_at = framing(points, CAMERA_FOV_RAD, *size, panel_px=PANEL_PX,
+                                    direction=direction)
         try:
             client.camera.fov = CAMERA_FOV_RAD
             client.camera.position = tuple(position)

@@ -180,7 +180,8 @@ def box_corners(lower: FloatArray, upper: FloatArray) -> FloatArray:
 
 def framing(points: FloatArray, fov: float, width_px: float, height_px: float,
             panel_px: float = 0.0, fill: float = FILL,
-            direction: Sequence[float] = VIEW_DIRECTION) -> tuple[FloatArray, FloatArray]:
+            direction: Sequence[float] | FloatArray = VIEW_DIRECTION,
+            ) -> tuple[FloatArray, FloatArray]:
     """Camera position and look-at point (m) framing ``points`` (n × 3, world, z up).
 
     Seen along ``direction`` (from the target towards the camera), the points fill ``fill`` of
