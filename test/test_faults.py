@@ -4,6 +4,7 @@ import math
 import os
 from pathlib import Path
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -185,3 +186,43 @@ def test_a_killed_worker_neither_hangs_the_run_nor_starves_the_next():
         assert again.stats.local_solves == 9 and again.stats.worker_failures == 0
     finally:
         search.close()
+
+
+def _put_and_die(results, payload, torn: bool) -> None:
+    """A worker's last act: a whole message, then (torn) half of the next, then SIGKILL."""
+    pipe = os.dup(results._writer.fileno())  # the queue's feeder closes its own on exit
+    results.put(('request', 'solve', payload))
+    results.close()
+    results.join_thread()  # the whole message is in the pipe
+    if torn:
+        header = struct.pack('!i', 1 << 20)  # promises a megabyte ...
+        os.write(pipe, header + b'\x80' * 1000)  # ... and sends a kilobyte
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+@pytest.mark.parametrize('torn', [False, True])
+def test_a_message_torn_by_a_killed_worker_does_not_hang_the_reader(torn):
+    import multiprocessing as mp
+
+    from mpm_ros.core.workers import MessageReader
+
+    context = mp.get_context('spawn')
+    results = context.Queue()
+    reader = MessageReader(results)
+    payload = np.arange(300_000, dtype=float)  # 2.4 MB: read over many chunks
+    child = context.Process(target=_put_and_die, args=(results, payload, torn))
+    child.start()
+    messages = []
+    began = time.monotonic()
+    # Read while it writes (the message is larger than the pipe holds), until it is dead.
+    while child.is_alive() and time.monotonic() - began < 60.0:
+        messages += reader.read()
+        time.sleep(0.01)
+    child.join(timeout=5.0)
+    assert child.exitcode == -signal.SIGKILL
+    messages += reader.read()
+    # The whole message arrives; the torn one neither blocks nor shows up, now or later.
+    assert len(messages) == 1 and messages[0][:2] == ('request', 'solve')
+    np.testing.assert_array_equal(messages[0][2], payload)
+    assert reader.read() == []
+    results.close()

@@ -29,6 +29,7 @@ import os
 import pickle
 import queue
 import signal
+import struct
 import time
 from typing import Any, Protocol
 
@@ -188,11 +189,63 @@ def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
         results.put((task.request_id, 'done', os.getpid()))
 
 
+class MessageReader:
+    """Whole messages from a worker's result queue, read without ever blocking.
+
+    ``multiprocessing.Queue.get_nowait`` blocks until the message it started to read is
+    complete. A worker killed while its feeder thread writes one leaves half a message that
+    never completes (this process holds the pipe's write end too, so no end-of-file comes
+    either): the run would hang for good. This reads the pipe's bytes as they come and
+    unpickles only complete frames, in :mod:`multiprocessing.connection`'s format: a 4-byte
+    big-endian signed length (−1: an 8-byte length follows), then the pickle. A torn frame stays
+    in the buffer, and goes with the dead worker's queue.
+    """
+
+    def __init__(self, results: Any) -> None:
+        """Read ``results`` (a ``multiprocessing.Queue`` this process only reads from)."""
+        # The queue's own reading end: nothing else in this process reads it.
+        self._fd = results._reader.fileno()
+        os.set_blocking(self._fd, False)
+        self._buffer = bytearray()
+
+    def read(self) -> list[Any]:
+        """Every complete message that has arrived (none if the queue is closed)."""
+        while True:
+            try:
+                chunk = os.read(self._fd, 1 << 16)
+            except BlockingIOError:
+                break
+            except OSError:  # closed with its dead worker
+                return []
+            if not chunk:
+                break
+            self._buffer += chunk
+        messages = []
+        while len(self._buffer) >= 4:
+            (size,) = struct.unpack_from('!i', self._buffer)
+            start = 4
+            if size == -1:
+                if len(self._buffer) < 12:
+                    break
+                (size,) = struct.unpack_from('!Q', self._buffer, 4)
+                start = 12
+            if len(self._buffer) < start + size:
+                break
+            frame = bytes(self._buffer[start:start + size])
+            del self._buffer[:start + size]
+            try:
+                messages.append(pickle.loads(frame))
+            except Exception:  # noqa: BLE001 - one unreadable message must not end the run
+                continue
+        return messages
+
+
 @dataclass
 class _Worker:
     process: Any
     tasks: Any
     results: Any
+    reader: MessageReader
 
 
 class WorkerPool:
@@ -222,7 +275,7 @@ class WorkerPool:
             process = self._ctx.Process(target=_worker_main, args=(tasks, results, self.stop),
                                         daemon=True, name='mpm-worker')
             process.start()
-            self._workers.append(_Worker(process, tasks, results))
+            self._workers.append(_Worker(process, tasks, results, MessageReader(results)))
 
     @property
     def processes(self) -> list[Any]:
@@ -296,16 +349,7 @@ class WorkerPool:
         """Messages from every worker, waiting up to ``timeout`` s for the first one."""
         end = time.monotonic() + timeout
         while True:
-            messages = []
-            for worker in self._workers:
-                try:
-                    while True:
-                        messages.append(worker.results.get_nowait())
-                except queue.Empty:
-                    pass
-                except (EOFError, OSError, ValueError, pickle.UnpicklingError):
-                    # A worker killed mid-write leaves a torn message: its queue is dead.
-                    pass
+            messages = [message for worker in self._workers for message in worker.reader.read()]
             if messages or time.monotonic() >= end:
                 return messages
             time.sleep(min(0.005, max(0.0, end - time.monotonic())))
@@ -335,5 +379,5 @@ class WorkerPool:
         self._workers = []
 
 
-__all__ = ['PREPARE_TIMEOUT_S', 'WORKERS_PER_CORE', 'Prepare', 'ProblemCache', 'ProblemSpec',
-           'Task', 'WorkerPool', 'max_workers', 'start_indices', 'usable_cores']
+__all__ = ['PREPARE_TIMEOUT_S', 'WORKERS_PER_CORE', 'MessageReader', 'Prepare', 'ProblemCache',
+           'ProblemSpec', 'Task', 'WorkerPool', 'max_workers', 'start_indices', 'usable_cores']
