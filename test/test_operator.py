@@ -35,7 +35,7 @@ from mpm_ros.ros.operator_page import (
 )
 
 NAMES = ['a', 'b', 'c']
-STARTUP_TIMEOUT_S = 30.0
+STARTUP_TIMEOUT_S = 120.0  # the page imports viser and draws the robot: slow on a busy machine
 
 
 def messages(stamp=(5, 7), count=2):

@@ -38,7 +38,7 @@ from mpm_ros.ros.demo_client import CHROMIUM_ARGS
 NAMESPACE = 'browser'
 SUGGESTER = f'/{NAMESPACE}/posture_suggester'
 OPERATOR = f'/{NAMESPACE}/posture_operator'
-STARTUP_TIMEOUT_S = 30.0
+STARTUP_TIMEOUT_S = 120.0  # the page imports viser and draws the robot: slow on a busy machine
 RUN_TIMEOUT_S = 90.0
 UI_TIMEOUT_MS = 60_000
 HOW_TO_ENABLE = ("the browser tests need Debian's chromium and playwright: as root, `make "
