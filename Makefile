@@ -45,12 +45,14 @@ typecheck: $(STAMP)
 	$(BIN)/mypy mpm_ros
 
 # The tests on every core (pytest-xdist: each worker reserves its own ROS domain, see
-# test/conftest.py). worksteal gives each worker a contiguous share of the tests, so most
-# module fixtures are built once, and moves tests to a worker that runs dry. The slowest tests
-# are listed at the end, to keep an eye on them.
+# test/conftest.py). loadscope runs each module whole on one worker, so its module fixtures
+# (a node, the browser and its page) are built once; worksteal split modules between workers
+# and built the browser tests' page three times. The modules come longest first (conftest's
+# LONGEST_FIRST, not xdist's order by test count). The slowest tests are listed at the end.
 PYTEST_WORKERS ?= auto
 pytest: $(STAMP) browser
-	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist worksteal --durations=15
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadscope --no-loadscope-reorder \
+		--durations=30
 
 # mypy runs beside the tests (without its cache, on a fresh clone, it takes about 20 s of CPU);
 # its one line of verdict may land among pytest's dots.

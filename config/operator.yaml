@@ -20,3 +20,6 @@
     # robot_config: <prefix>/share/mpm_ros/urdf/warec1.toml
     # URDF overriding the config's (the suggester's urdf_path); empty: the config's.
     urdf_path: ''
+    # The robots cast shadows in the 3D view; false for a browser that draws in software
+    # (headless Chromium: SwiftShader spends seconds a frame on them).
+    shadows: true

@@ -7,7 +7,8 @@ is a session of its own and reserves its own domain here, so tests running at th
 two workers never see each other's nodes either (the namespaces of one module's nodes only
 keep them apart within a worker). Nothing else is shared between workers: the operator pages
 listen on a free port (``port:=0``), files go to ``tmp_path``, and each worker builds its own
-module fixtures (a :class:`~mpm_ros.core.search.Search` and its pool, a node, a cluster).
+session fixtures (a :class:`~mpm_ros.core.search.Search` and its pool); a module runs whole on
+one worker (``--dist loadscope``), so its fixtures (a node, a page, a cluster) are built once.
 """
 
 from contextlib import ExitStack
@@ -21,6 +22,12 @@ from mpm_ros.core.search import Search
 from mpm_ros.ros.clients import private_domain
 
 _reservation = ExitStack()
+# The modules whose tests take longest (measured with --durations), started first: under
+# ``--dist loadscope`` each module runs whole on one worker (its module fixtures built once),
+# and the others fill the other workers meanwhile. Any module not named keeps its place after.
+LONGEST_FIRST = ('test_operator_browser.py', 'test_node_process.py', 'test_node.py',
+                 'test_workspace.py', 'test_operator.py', 'test_faults.py', 'test_referee.py',
+                 'test_strategies.py', 'test_budget.py')
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -36,6 +43,14 @@ def pytest_configure(config: pytest.Config) -> None:
     if not os.environ.get('HOME') or not os.path.isdir(os.environ['HOME']):
         os.environ['HOME'] = str(scratch)
     os.environ.setdefault('ROS_LOG_DIR', str(scratch / 'ros_log'))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Order the modules longest first (:data:`LONGEST_FIRST`), each module's tests kept."""
+    def rank(item: pytest.Item) -> int:
+        name = item.path.name
+        return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+    items.sort(key=rank)  # stable: file order within a rank and within each module
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

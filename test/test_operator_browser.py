@@ -13,6 +13,7 @@ Times are measured and printed (``-s`` shows them), never asserted.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import io
 import json
 import math
@@ -44,7 +45,12 @@ UI_TIMEOUT_MS = 60_000
 HOW_TO_ENABLE = ("the browser tests need Debian's chromium and playwright: as root, `make "
                  'test` installs chromium (apt-get install chromium); playwright comes with '
                  "pip install -e '.[test]'")
-VIEWPORT = {'width': 1280, 'height': 860}
+# Chromium draws the 3D view in software (SwiftShader), at a cost that grows with the view's
+# pixels: measured on 2 busy cores, five screenshots took 22 s at 1280×860 and 0.5 s at 640×430,
+# a second tab 23 s and 9 s. The pages run in a small window, and the size of an operator's
+# screen is set only while a picture of the view is measured (:func:`picture_size`).
+VIEWPORT = {'width': 800, 'height': 640}
+PICTURE_VIEWPORT = {'width': 1280, 'height': 860}
 WARECI_URDF = (default_config_path().parent / 'warec1.urdf').read_text()
 # The same robot, renamed and with green actuators: what the page must follow.
 GREEN_URDF = WARECI_URDF.replace('<robot name="warec1"', '<robot name="warec1_green"', 1) \
@@ -120,8 +126,9 @@ class System:
         self.suggester = RosProcess('mpm_ros.ros.node', NAMESPACE, time_budget=10.0,
                                     max_postures=4, seed=7, workers=1,
                                     use_robot_description=True)
+        # Without shadows: SwiftShader draws a frame of the page in a fraction of the time.
         self.operator = RosProcess('mpm_ros.ros.operator', NAMESPACE, port=0,
-                                   suggester=SUGGESTER)
+                                   suggester=SUGGESTER, shadows=False)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.client = Client(self.context, target=SUGGESTER, topic_prefix=f'/{NAMESPACE}/',
@@ -187,6 +194,20 @@ def system():
     running = System(chromium())
     yield running
     running.close()
+
+
+@contextmanager
+def picture_size(page):
+    """The page at the size of an operator's screen, while a picture is measured."""
+    view_width = 'document.querySelector("canvas").clientWidth'
+    small = page.evaluate(f'() => {view_width}')
+    page.set_viewport_size(PICTURE_VIEWPORT)
+    page.wait_for_function(f'(small) => {view_width} > small', arg=small)
+    page.wait_for_timeout(300)  # the tab reports its view's new size with its camera
+    try:
+        yield
+    finally:
+        page.set_viewport_size(VIEWPORT)
 
 
 def dismiss_notifications(page) -> None:
@@ -278,16 +299,17 @@ def test_pick_a_suggestion_with_the_keyboard_select_it_and_ask_for_more_like_it(
     # The camera frames the robot: the suggestion and the nominal's ghost fill most of the
     # view's height (at the default camera the robot filled about a sixth of it). The software
     # renderer draws the posture within a frame or two: look until it shows.
-    page.get_by_role('button', name='Frame the robot').click()
-    screenshots: list[bytes] = []
+    with picture_size(page):
+        page.get_by_role('button', name='Frame the robot').click()
+        screenshots: list[bytes] = []
 
-    def robot_drawn() -> bool:
-        screenshots.append(page.screenshot(path=str(tmp_path / 'operator.png')))
-        return int(view_pixels(screenshots[-1])['red'].sum()) > 1500
+        def robot_drawn() -> bool:
+            screenshots.append(page.screenshot(path=str(tmp_path / 'operator.png')))
+            return int(view_pixels(screenshots[-1])['red'].sum()) > 1500
 
-    wait_until(robot_drawn, 15.0, 'the robot drawn (more than 1500 red pixels)')
-    page.wait_for_timeout(1000)  # the framing's camera move settles
-    masks = view_pixels(page.screenshot(path=str(tmp_path / 'operator.png')))
+        wait_until(robot_drawn, 15.0, 'the robot drawn (more than 1500 red pixels)')
+        page.wait_for_timeout(1000)  # the framing's camera move settles
+        masks = view_pixels(page.screenshot(path=str(tmp_path / 'operator.png')))
     assert masks['red'].sum() > 1500, 'the robot is not drawn'
     robots = height_share(masks['red'] | masks['ghost'])
     print(f'the robots fill {robots:.0%} of the view height')
@@ -385,9 +407,10 @@ def test_the_page_draws_the_robot_of_the_suggesters_robot_description(system, tm
     summary = system.wait_run(before)
     page.get_by_text('warec1_green (28 joints)').first.wait_for()
     wait_final(page, summary['run'])
-    page.get_by_role('button', name='Frame the robot').click()
-    page.wait_for_timeout(2500)
-    masks = view_pixels(page.screenshot(path=str(tmp_path / 'green.png')))
+    with picture_size(page):
+        page.get_by_role('button', name='Frame the robot').click()
+        page.wait_for_timeout(2500)
+        masks = view_pixels(page.screenshot(path=str(tmp_path / 'green.png')))
     assert masks['green'].sum() > 1500 and masks['red'].sum() < 0.1 * masks['green'].sum()
 
 
@@ -420,7 +443,7 @@ def websocket(url: str, headers: dict[str, str] | None = None) -> str:
 def test_off_the_loopback_the_page_needs_its_token(system):
     # 127.0.0.2 is this machine, but not the loopback address the rule lets through.
     gated = RosProcess('mpm_ros.ros.operator', 'gated', port=0, host='127.0.0.2',
-                       suggester=SUGGESTER)
+                       suggester=SUGGESTER, shadows=False)
     url = Collector(system.client.node, String, '/gated/posture_operator/url')
     try:
         link = url.wait(1, timeout=STARTUP_TIMEOUT_S).data

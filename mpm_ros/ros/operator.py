@@ -110,6 +110,10 @@ def declared_parameters() -> list[tuple[str, Any, ParameterDescriptor]]:
         ('urdf_path', '', ParameterDescriptor(
             description="URDF overriding the config's (the suggester's urdf_path); empty: the "
             "config's.", read_only=True)),
+        ('shadows', True, ParameterDescriptor(
+            description='The robots cast shadows in the 3D view; false for a browser that '
+            'draws in software (headless Chromium: SwiftShader spends seconds a frame on '
+            'them).', read_only=True)),
     ]
 
 
@@ -211,7 +215,8 @@ class PostureOperator(Node):
                                             suggest_again=self._again,
                                             around_nominal=self._around_nominal,
                                             apply_settings=self._apply_settings),
-            host=host, port=int(self.get_parameter('port').value), token=token)
+            host=host, port=int(self.get_parameter('port').value), token=token,
+            shadows=bool(self.get_parameter('shadows').value))
 
         inputs = MutuallyExclusiveCallbackGroup()
         for msg_type, topic, callback in (
