@@ -448,7 +448,9 @@ class OperatorPage:
         self._index = 0
         self._selected: tuple[tuple[int, int], int] | None = None  # (result stamp, rank)
         self._said = 0
-        self._shown_scene: tuple[int, int] | None = None
+        # The obstacles and support polygon drawn: a run's results (each anytime one too)
+        # share them, and redrawing them makes every tab build their geometry again.
+        self._shown_scene: tuple[Any, Any] | None = None
         self._obstacle_handles: list[Any] = []
         self._framed = False
         self._stepped = False  # the operator stepped through the result on screen
@@ -866,11 +868,14 @@ class OperatorPage:
         drawn.frame.visible = True
 
     def _render_scene(self) -> None:
-        """Obstacles and support polygon of the result (once per result)."""
+        """Obstacles and support polygon of the result (again only when they change)."""
         result = self._result
-        if result is None or result.stamp == self._shown_scene:
+        if result is None:
             return
-        self._shown_scene = result.stamp
+        shown = (result.obstacles, result.support_polygon)
+        if shown == self._shown_scene:
+            return
+        self._shown_scene = shown
         scene = self.server.scene
         for handle in self._obstacle_handles:
             handle.remove()
