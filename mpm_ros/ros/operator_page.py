@@ -427,8 +427,12 @@ class OperatorPage:
     """The viser server, its scene and its controls (module docstring)."""
 
     def __init__(self, urdf_path: Path, callbacks: PageCallbacks, host: str = '127.0.0.1',
-                 port: int = 8080, token: str | None = None) -> None:
+                 port: int = 8080, token: str | None = None, shadows: bool = True) -> None:
         """Start the web server on ``host:port`` (the next free port if it is taken; 0: any).
+
+        ``shadows``: the default lights cast shadows (off, a software renderer draws a frame in
+        a fraction of the time: measured in headless Chromium, five screenshots of the page
+        took 2.5 s instead of 19.5 s).
 
         With a ``token`` the page listens behind a :class:`~mpm_ros.ros.page_gate.TokenGate`
         on ``host:port`` (viser itself on 127.0.0.1, a free port): every request needs it.
@@ -444,7 +448,9 @@ class OperatorPage:
         self._index = 0
         self._selected: tuple[tuple[int, int], int] | None = None  # (result stamp, rank)
         self._said = 0
-        self._shown_scene: tuple[int, int] | None = None
+        # The obstacles and support polygon drawn: a run's results (each anytime one too)
+        # share them, and redrawing them makes every tab build their geometry again.
+        self._shown_scene: tuple[Any, Any] | None = None
         self._obstacle_handles: list[Any] = []
         self._framed = False
         self._stepped = False  # the operator stepped through the result on screen
@@ -465,6 +471,7 @@ class OperatorPage:
                 raise
         scene = self.server.scene
         scene.set_up_direction('+z')
+        scene.configure_default_lights(cast_shadow=shadows)
         self.server.initial_camera.fov = CAMERA_FOV_RAD
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
@@ -861,11 +868,14 @@ class OperatorPage:
         drawn.frame.visible = True
 
     def _render_scene(self) -> None:
-        """Obstacles and support polygon of the result (once per result)."""
+        """Obstacles and support polygon of the result (again only when they change)."""
         result = self._result
-        if result is None or result.stamp == self._shown_scene:
+        if result is None:
             return
-        self._shown_scene = result.stamp
+        shown = (result.obstacles, result.support_polygon)
+        if shown == self._shown_scene:
+            return
+        self._shown_scene = shown
         scene = self.server.scene
         for handle in self._obstacle_handles:
             handle.remove()
