@@ -88,7 +88,7 @@ def native_extensions() -> list[Extension]:
     return [Extension(
         'mpm_ros.core._native',
         sources=['mpm_ros/core/native/kernel.cpp'],
-        depends=['mpm_ros/core/native/dual_qp.hpp'],
+        depends=['mpm_ros/core/native/dual_qp.hpp', 'mpm_ros/core/native/sqp.hpp'],
         include_dirs=[str(prefix / 'include'), str(prefix / 'include' / 'eigen3'),
                       numpy.get_include()],
         # pinocchio's and coal's CMake configs export these (Boost.MPL limits for 25 joint

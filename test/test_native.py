@@ -114,7 +114,8 @@ def compare(compiled, reference, x, flat_faces=False):
         truth = reference.linearize(theirs, refine, curvature=True)
         close(mine.gradient, truth.gradient, 'gradient', tol)
         if expected.holdable and same_rows:  # unholdable: the reference's is singular too
-            close(mine.curvature, truth.curvature, 'Gauss–Newton model')
+            # Built on the wrenches: their tolerance (two exact QPs, each within its own).
+            close(mine.curvature, truth.curvature, 'Gauss–Newton model', tol)
         close(mine.eq_jacobian, truth.eq_jacobian, 'feet Jacobian')
         if refine and flat_faces:
             compare_probed_rows(mine, truth)

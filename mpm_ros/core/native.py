@@ -14,11 +14,21 @@ robots, and ``ProblemSettings(engine='python')`` runs a whole search on the refe
 
 The wrench QP of the contact cost is solved by the kernel's own dual active-set method
 (Goldfarb–Idnani, ``native/dual_qp.hpp``), tested against DAQP.
+
+The SQP's iterations run in the kernel too (:meth:`~NativeEngine.sqp`, ``native/sqp.hpp``):
+one call per local solve does what :class:`~mpm_ros.core.sqp.SqpSolver`'s loop does with its
+default model (BFGS) and an exact QP — the dual method again, its bounds as rows, warm-started
+from the previous QP's active set —, releasing the GIL and asking the cancel callback once per
+iteration. It hands back to the Python loop, the reference, what it does not do (enrichment
+after a stall, the stall's first-order verdict, OSQP for a QP that defeats the dual method);
+``test/test_native_sqp.py`` compares the two loops. The kernel also skips the distance query
+of a candidate pair whose last distance, less how far its two bodies moved since, is still
+beyond the activation distance (the near pairs are unchanged: it could not have become one).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
@@ -69,6 +79,36 @@ class NativeState:
     witnesses: Pieces
 
 
+@dataclass(frozen=True)
+class NativeRun:
+    """Where the kernel's SQP loop stopped, and its state there (sqp._Iterate's fields).
+
+    Attributes:
+        status: an :data:`~mpm_ros.core.sqp.SqpStatus`, or 'handoff' (the reference SQP
+            repeats the iteration that began at this state: the loop met a case it leaves to
+            it) or 'verdict' (no step helps: the reference's first-order test decides).
+        iterations: QP steps completed.
+        evaluations: problem evaluations, trial points included.
+        kkt: the last relative first-order residual.
+        refined: whether the refined linearization is in use.
+        enrichments: pieces added at this iterate so far.
+        penalty: ρ of the merit.
+        box: the step box Δ (radians or metres per tangent coordinate).
+        bfgs: the quasi-Newton matrix.
+
+    """
+
+    status: str
+    iterations: int
+    evaluations: int
+    kkt: float
+    refined: bool
+    enrichments: int
+    penalty: float
+    box: float
+    bfgs: FloatArray
+
+
 def _pieces(pairs: Any, points_a: Any, points_b: Any, normals_a: Any,
             slots: Any = None) -> Pieces:
     pair_ids = np.asarray(pairs, dtype=np.intp)
@@ -109,8 +149,12 @@ class NativeEngine:
     def evaluate(self, x: FloatArray) -> Evaluation:
         """Values at x (:meth:`PostureProblem.evaluate`)."""
         q = np.ascontiguousarray(x, dtype=float)
+        return self._evaluation(q, self._kernel.evaluate(q))
+
+    def _evaluation(self, q: FloatArray, values: Any) -> Evaluation:
+        """The Evaluation of the kernel's values at q (its ``evaluate``'s tuple)."""
         (cost, eq, groups, pairs, distances, torques, wrenches, nu, active, slack, value,
-         witness) = self._kernel.evaluate(q)
+         witness) = values
         pair_ids = np.asarray(pairs, dtype=np.intp)
         torque = TorqueState(np.zeros(0), torques, wrenches, nu,
                              np.asarray(active, dtype=np.intp), float(slack), float(value))
@@ -154,6 +198,35 @@ class NativeEngine:
         return np.asarray(self._kernel.pair_distances(np.ascontiguousarray(q, dtype=float),
                                                       _ints(pairs)))
 
+    def sqp(self, x0: FloatArray, sign: float, options: Mapping[str, object], seconds: float,
+            should_stop: Callable[[], bool] | None, hessian: FloatArray | None,
+            ) -> tuple[NativeRun, Evaluation, Pieces]:
+        """One local solve by the kernel's SQP loop (``native/sqp.hpp``).
+
+        ``options``: the SQP's settings by name (:class:`~mpm_ros.core.sqp.SqpSettings`' fields,
+        ``gradient_scale``, ``elastic_regularization``); ``seconds``: the time left (inf: no
+        deadline); ``should_stop`` is asked once per iteration. Returns the loop's state, the
+        values at its last point and that point's pieces (the rows of its linearization).
+        """
+        info, bfgs, values, x, pieces = self._kernel.sqp(
+            np.ascontiguousarray(x0, dtype=float), float(sign), dict(options), float(seconds),
+            should_stop, None if hessian is None else np.ascontiguousarray(hessian, dtype=float))
+        status, iterations, evaluations, kkt, refined, enrichments, penalty, box = info
+        run = NativeRun(str(status), int(iterations), int(evaluations), float(kkt),
+                        bool(refined), int(enrichments), float(penalty), float(box),
+                        np.asarray(bfgs))
+        q = np.asarray(x, dtype=float)
+        return run, self._evaluation(q, values), _pieces(pieces[0], pieces[2], pieces[3],
+                                                          pieces[4], pieces[1])
+
+    def timings(self) -> dict[str, tuple[float, int]]:
+        """{part: (seconds, calls)} of the kernel's own timers since the last reset."""
+        return {str(k): (float(v[0]), int(v[1])) for k, v in self._kernel.timings().items()}
+
+    def reset_timings(self) -> None:
+        """Zero the kernel's timers."""
+        self._kernel.reset_timings()
+
     def project(self, x: FloatArray, near: Linearization | None = None) -> FloatArray | None:
         """X moved onto the feet's targets, None when they cannot be reached."""
         moved = self._kernel.project(np.ascontiguousarray(x, dtype=float),
@@ -161,4 +234,4 @@ class NativeEngine:
         return None if moved is None else np.asarray(moved)
 
 
-__all__ = ['ENGINES', 'Engine', 'NativeEngine', 'NativeState', 'available']
+__all__ = ['ENGINES', 'Engine', 'NativeEngine', 'NativeRun', 'NativeState', 'available']

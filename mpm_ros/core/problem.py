@@ -24,7 +24,7 @@ tolerances are robot independent; every reported cost is in (N·m)².
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 import logging
@@ -41,7 +41,7 @@ from mpm_ros.core.errors import (
 )
 from mpm_ros.core.kinematics import Kinematics, KinematicsModel
 from mpm_ros.core.linearization import Evaluation, Linearization
-from mpm_ros.core.native import ENGINES, Engine, NativeEngine, NativeState, available
+from mpm_ros.core.native import ENGINES, Engine, NativeEngine, NativeRun, NativeState, available
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.posture import Feasibility, FootLoad, Posture
 from mpm_ros.core.robot import RobotModel, load_robot_config
@@ -416,6 +416,12 @@ class PostureProblem:
         pieces = state.witnesses
         if refine:
             pieces = Pieces.concatenate([pieces, self.native.probe(evaluation)])
+        return self._native_rows(evaluation, pieces, curvature)
+
+    def _native_rows(self, evaluation: Evaluation, pieces: Pieces,
+                     curvature: bool = False) -> Linearization:
+        """The kernel's linearization at an evaluated point with exactly ``pieces`` as rows."""
+        assert self.native is not None
         gradient, model, eq_jacobian, com_values, com_jacobian, piece_values, piece_jacobian = \
             self.native.linearize(evaluation, pieces, curvature)
         return Linearization(
@@ -425,6 +431,19 @@ class PostureProblem:
             ineq_groups=np.concatenate([self._com_keys, pieces.pairs]).astype(np.int64),
             ineq_keys=np.concatenate([self._com_keys, pieces.keys]).astype(np.int64),
             state=_Rows(pieces))
+
+    def compiled_sqp(self, x0: FloatArray, sign: float, options: Mapping[str, object],
+                     seconds: float, should_stop: Callable[[], bool] | None,
+                     hessian: FloatArray | None) -> tuple[NativeRun, Linearization] | None:
+        """A local solve by the kernel's SQP loop (:meth:`NativeEngine.sqp`), None without it.
+
+        Returns the loop's state and the linearization at its last point (the rows it used).
+        """
+        if self.native is None:
+            return None
+        run, evaluation, pieces = self.native.sqp(x0, sign, options, seconds, should_stop,
+                                                  hessian)
+        return run, self._native_rows(evaluation, pieces)
 
     def enrich(self, lin: Linearization, trial: Evaluation) -> Linearization:
         """``lin`` plus the distance pieces a rejected trial step met (none: ``lin`` itself).

@@ -37,15 +37,20 @@ the merit cannot decrease any more with the current model, every linearization i
 (for robots: with the extra smooth pieces of the distance groups almost in contact); a refined
 model that still cannot decrease the merit takes the pieces the rejected step met
 (:meth:`~SqpProblem.enrich`) and otherwise stops as ``stalled``.
+
+This loop is the reference. A problem may offer a compiled one (``compiled_sqp``: the posture
+problem on the native engine, :mod:`mpm_ros.core.native`), which :meth:`SqpSolver.solve` then
+runs for the BFGS model and the exact QP (``SqpSettings.compiled_loop``); where it hands an
+iteration back, this loop goes on from the state it returns.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 import math
 import time
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -54,6 +59,7 @@ from mpm_ros.core.errors import ConfigError, choices_message
 from mpm_ros.core.kkt import first_order
 from mpm_ros.core.linearization import Evaluation, Linearization, Sense, SqpProblem
 from mpm_ros.core.qp import (
+    ELASTIC_REGULARIZATION,
     QP_SOLVERS,
     OsqpSolver,
     QpProblem,
@@ -119,6 +125,10 @@ class SqpSettings:
         elastic_penalty_cut: factor (dimensionless, in (0, 1)) the slack price is cut by
             while the elastic QP fails, down to ``elastic_penalty``.
         regularization: δ added to the Gauss–Newton model's diagonal.
+        compiled_loop: run the iterations in the problem's compiled loop when it has one (the
+            posture problem on the native engine: ``native/sqp.hpp``, the same steps with an
+            exact QP of its own) for the BFGS model and the exact QP; False: this module's
+            loop, the reference, whatever the engine.
 
     """
 
@@ -149,6 +159,7 @@ class SqpSettings:
     elastic_penalty_factor: float = 10.0
     elastic_penalty_cut: float = 0.1
     regularization: float = 1e-4
+    compiled_loop: bool = True
 
     def __post_init__(self) -> None:
         """Refuse values that would make the solver loop, diverge or stop at once."""
@@ -412,9 +423,14 @@ class SqpSolver:
         problem, s = self.problem, self.settings
         sign = 1.0 if sense == 'minimize' else -1.0
         curvature = s.hessian == 'gauss-newton' and sense == 'minimize'
-        it = self._start(np.array(x0, dtype=float), curvature, hessian)
-        status: SqpStatus = 'iteration_limit' if it.lin.finite else 'nonfinite'
-        iteration = 0
+        compiled = self._compiled(np.array(x0, dtype=float), sign, curvature, deadline,
+                                  should_stop, hessian)
+        if compiled is None:
+            it = self._start(np.array(x0, dtype=float), curvature, hessian)
+            status: SqpStatus = 'iteration_limit' if it.lin.finite else 'nonfinite'
+            iteration = 0
+        else:
+            it, status, iteration = compiled
         while status == 'iteration_limit' and iteration < s.max_iterations:
             if (deadline is not None and time.monotonic() >= deadline) or \
                     (should_stop is not None and should_stop()):
@@ -460,6 +476,39 @@ class SqpSolver:
                          violation=max(ev.eq_violation, ev.ineq_violation), refined=it.refined,
                          elapsed_s=time.monotonic() - start,
                          hessian=None if curvature else it.bfgs, linearization=it.lin)
+
+    def _compiled(self, x0: FloatArray, sign: float, curvature: bool, deadline: float | None,
+                  should_stop: Callable[[], bool] | None, hessian: FloatArray | None,
+                  ) -> tuple[_Iterate, SqpStatus, int] | None:
+        """The solve by the problem's compiled loop, when it has one for these settings.
+
+        Returns the state where the loop stopped, its status and its iterations; this loop
+        goes on from there when the compiled one handed an iteration back ('handoff': the
+        status is then 'iteration_limit') and decides a stall's verdict. None: no compiled
+        loop (the engine, the Gauss–Newton model, OSQP, ``compiled_loop`` off).
+        """
+        s = self.settings
+        run_compiled = getattr(self.problem, 'compiled_sqp', None)
+        if run_compiled is None or not s.compiled_loop or curvature or s.qp_solver != 'daqp':
+            return None
+        options = {**asdict(s), 'gradient_scale': self.problem.gradient_scale,
+                   'elastic_regularization': ELASTIC_REGULARIZATION}
+        seconds = math.inf if deadline is None else deadline - time.monotonic()
+        answer = run_compiled(x0, sign, options, seconds, should_stop, hessian)
+        if answer is None:
+            return None
+        run, lin = answer
+        it = _Iterate(lin=lin, bfgs=run.bfgs, penalty=run.penalty, box=run.box,
+                      refined=run.refined, evaluations=run.evaluations,
+                      enrichments=run.enrichments, kkt=run.kkt)
+        status: SqpStatus
+        if run.status == 'handoff':
+            status = 'iteration_limit'
+        elif run.status == 'verdict':
+            status = self._verdict(it, sign)
+        else:
+            status = cast(SqpStatus, run.status)
+        return it, status, run.iterations
 
     def _start(self, x0: FloatArray, curvature: bool, hessian: FloatArray | None) -> _Iterate:
         """The start projected onto the equalities, evaluated and linearized."""
@@ -538,8 +587,18 @@ class SqpSolver:
                 it.enrichments += 1
                 it.lin = enriched
                 return 'iteration_limit'
-        # No step helps: the point may still be stationary with better multipliers than this
-        # QP's (its step is where the model, not the problem, points).
+        return self._verdict(it, sign, step_lower, step_upper)
+
+    def _verdict(self, it: _Iterate, sign: float, step_lower: FloatArray | None = None,
+                 step_upper: FloatArray | None = None) -> SqpStatus:
+        """No step helps: 'converged' when the point is first-order stationary, else 'stalled'.
+
+        The point may still be stationary with better multipliers than the QP's (its step is
+        where the model, not the problem, points). The step bounds default to the point's.
+        """
+        problem, s, lin = self.problem, self.settings, it.lin
+        if step_lower is None or step_upper is None:
+            step_lower, step_upper = problem.step_bounds(lin.x)
         best = first_order(lin, sign, step_lower, step_upper, s.ineq_tolerance * 10)[0]
         it.kkt = best / problem.gradient_scale
         return 'converged' if self._satisfied(lin.evaluation, it.kkt) else 'stalled'

@@ -2,12 +2,15 @@
 
 Local solves from fixed starts (the nominal perturbed by σ = 20°, uniform samples, and
 perturbations of the certified local maximum by σ = 5°: the three strategies' starts), on each
-engine (:mod:`mpm_ros.core.native` and the Python reference), each start solved on both engines
-back to back. Reported per iteration, in µs: the compiled kernel's parts (its own timers:
-kinematics, torques with the wrench QP, distances, torque derivatives, rows with the feet and
-COM Jacobians, the feet projection), the bindings (the Python side of the problem's calls
-beyond what the kernel measured inside), the QP (DAQP and its wrapper) and the rest of the SQP
-in Python; and per solve the iterations, evaluations and linearizations.
+variant — the compiled SQP loop on the compiled kernel (``loop``, the default), the Python SQP
+loop on the compiled kernel (``kernel``) and the Python reference of both (``reference``) —
+each start solved by every variant back to back. Reported per iteration, in µs: the compiled
+kernel's parts (its own timers: kinematics, torques with the wrench QP, distances, torque
+derivatives, rows with the feet and COM Jacobians, the feet projection), the bindings (the
+Python side of the problem's calls beyond what the kernel measured inside), the QP (DAQP and
+its wrapper, or the compiled loop's dual QP), the rest of the compiled loop and the rest of
+the SQP in Python; and per solve the iterations, evaluations and linearizations (counted by
+the Python calls: the compiled loop's own are within it).
 """
 
 from __future__ import annotations
@@ -23,10 +26,15 @@ import numpy as np
 
 from mpm_ros.core.native import Engine
 from mpm_ros.core.problem import PostureProblem, PostureSpec
-from mpm_ros.core.sqp import SqpSolver
+from mpm_ros.core.sqp import SqpSettings, SqpSolver
 
 KERNEL_PARTS = ('kinematics', 'torques', 'wrench_qp', 'distances', 'probes',
                 'torque_derivatives', 'rows', 'feet_com', 'projection')
+LOOP_PARTS = ('sqp_qp', 'sqp_loop', 'sqp_problem')  # the compiled loop's timers
+# (label, engine, compiled loop): the three variants compared.
+VARIANTS: tuple[tuple[str, Engine, bool], ...] = (('loop', 'native', True),
+                                                 ('kernel', 'native', False),
+                                                 ('reference', 'python', False))
 
 
 @dataclass
@@ -66,9 +74,10 @@ def starts(problem: PostureProblem, count: int) -> dict[str, list[Any]]:
             for name, xs in draws.items()}
 
 
-def measure(problem: PostureProblem, points: Sequence[Any], times: PartTimes) -> None:
+def measure(problem: PostureProblem, points: Sequence[Any], times: PartTimes,
+            compiled_loop: bool = True) -> None:
     """Solve from each point, adding its parts' times to ``times``."""
-    solver = SqpSolver(problem)
+    solver = SqpSolver(problem, SqpSettings(compiled_loop=compiled_loop))
     instrumented = {name: getattr(problem, name) for name in ('evaluate', 'linearize',
                                                               'project')}
     for name, function in instrumented.items():
@@ -76,18 +85,17 @@ def measure(problem: PostureProblem, points: Sequence[Any], times: PartTimes) ->
     qp = solver._qp  # the backend the solver calls: DAQP by default
     qp_solve = qp.solve
     qp.solve = _timed(times, 'qp', qp_solve)  # type: ignore[method-assign]
-    kernel = problem.native._kernel if problem.native is not None else None
     try:
-        if kernel is not None:
-            kernel.reset_timings()
+        if problem.native is not None:
+            problem.native.reset_timings()
         for x in points:
             start = time.perf_counter()
             result = solver.solve(x)
             times.total_s += time.perf_counter() - start
             times.iterations += result.iterations
             times.solves += 1
-        if kernel is not None:
-            for part, (seconds, calls) in kernel.timings().items():
+        if problem.native is not None:
+            for part, (seconds, calls) in problem.native.timings().items():
                 times.seconds['kernel:' + part] += seconds
                 times.calls['kernel:' + part] += calls
     finally:
@@ -119,18 +127,25 @@ def table(results: dict[tuple[str, str], PartTimes]) -> str:
             inside = sum(t.seconds['kernel:' + p] for p in parts)
             cells.append(per_iteration(t, inside) if t.calls['kernel:' + parts[0]] else '—')
         lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
-    cells_eval, cells_qp, cells_sqp, cells_total = [], [], [], []
+    cells_eval, cells_qp, cells_loop, cells_sqp, cells_total = [], [], [], [], []
     for key in columns:
         t = results[key]
         kernel = sum(t.seconds['kernel:' + p] for p in KERNEL_PARTS if p != 'wrench_qp')
+        loop, in_loop = t.seconds['kernel:sqp_loop'], t.seconds['kernel:sqp_problem']
+        loop_qp = t.seconds['kernel:sqp_qp']
         problem_calls = t.seconds['evaluate'] + t.seconds['linearize'] + t.seconds['project']
-        cells_eval.append(per_iteration(t, problem_calls - kernel))
-        cells_qp.append(per_iteration(t, t.seconds['qp']))
-        cells_sqp.append(per_iteration(t, t.total_s - problem_calls - t.seconds['qp']))
+        cells_eval.append(per_iteration(t, problem_calls - (kernel - in_loop)))
+        cells_qp.append(per_iteration(t, t.seconds['qp'] + loop_qp))
+        cells_loop.append(per_iteration(t, loop - in_loop - loop_qp)
+                          if t.calls['kernel:sqp_loop'] else '—')
+        cells_sqp.append(per_iteration(t, t.total_s - problem_calls - t.seconds['qp'] - loop))
         cells_total.append(per_iteration(t, t.total_s))
-    lines.append('| problem calls in Python (bindings; all of it on the reference) | '
+    lines.append('| problem calls from Python (bindings; all of it on the reference) | '
                  + ' | '.join(cells_eval) + ' |')
-    lines.append('| QP (DAQP and its wrapper) | ' + ' | '.join(cells_qp) + ' |')
+    lines.append("| QP (DAQP and its wrapper; the compiled loop's dual QP) | "
+                 + ' | '.join(cells_qp) + ' |')
+    lines.append("| the compiled loop's own (line search, updates, tests, copies) | "
+                 + ' | '.join(cells_loop) + ' |')
     lines.append('| the SQP in Python (line search, updates, tests) | '
                  + ' | '.join(cells_sqp) + ' |')
     lines.append('| **one iteration** | ' + ' | '.join(f'**{c}**' for c in cells_total) + ' |')
@@ -148,19 +163,20 @@ def table(results: dict[tuple[str, str], PartTimes]) -> str:
     return '\n'.join(lines)
 
 
-def run(spec: PostureSpec, count: int, engines: Sequence[Engine] = ('native', 'python'),
+def run(spec: PostureSpec, count: int,
+        variants: Sequence[tuple[str, Engine, bool]] = VARIANTS,
         repeats: int = 1) -> dict[tuple[str, str], PartTimes]:
-    """The parts of every (engine, strategy) on the same starts, engines alternating."""
+    """The parts of every (variant, strategy) on the same starts, variants alternating."""
     problems = {engine: replace(spec, settings=replace(spec.settings, engine=engine)).build()
-                for engine in engines}
-    points = starts(problems[engines[0]], count)
+                for _, engine, _ in variants}
+    points = starts(problems[variants[0][1]], count)
     results: dict[tuple[str, str], PartTimes] = {}
     for _ in range(repeats):
         for strategy, xs in points.items():
             for x in xs:
-                for engine in engines:
-                    times = results.setdefault((engine, strategy), PartTimes())
-                    measure(problems[engine], [x], times)
+                for label, engine, compiled_loop in variants:
+                    times = results.setdefault((label, strategy), PartTimes())
+                    measure(problems[engine], [x], times, compiled_loop)
     return results
 
 
@@ -169,4 +185,4 @@ def median_iterations(results: dict[tuple[str, str], PartTimes]) -> float:
     return statistics.median(t.iterations / max(t.solves, 1) for t in results.values())
 
 
-__all__ = ['PartTimes', 'measure', 'median_iterations', 'run', 'starts', 'table']
+__all__ = ['VARIANTS', 'PartTimes', 'measure', 'median_iterations', 'run', 'starts', 'table']

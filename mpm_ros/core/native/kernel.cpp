@@ -31,6 +31,7 @@
 #include <boost/python/tuple.hpp>
 #include <eigenpy/eigenpy.hpp>
 
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
@@ -40,6 +41,7 @@
 #include <vector>
 
 #include "dual_qp.hpp"
+#include "sqp.hpp"
 
 namespace bp = boost::python;
 
@@ -67,6 +69,7 @@ constexpr double PROJECTION_TOLERANCE = 1e-10;  // feet.PROJECTION_TOLERANCE
 constexpr int PROJECTION_ITERATIONS = 30;       // feet.PROJECTION_ITERATIONS
 constexpr double PROJECTION_STEP = 0.5;         // feet.PROJECTION_STEP
 constexpr double SAME_POINT_M = 1e-4;           // collisions.SAME_POINT_M
+constexpr double CULLING_SLACK = 1e-6;  // m: beyond GJK's tolerance (1e-7 m) of a last distance
 
 enum CostMode { CONTACT = 0, UNCONSTRAINED_WRENCH = 1, GRAVITY = 2 };
 
@@ -87,11 +90,16 @@ struct Pieces {
 
 // Where the kernel's time goes, for mpm-speed's per-iteration table: accumulated wall time and
 // calls per part (a steady_clock read costs ~20 ns, against parts of microseconds).
+// SQP_QP, SQP_LOOP and SQP_PROBLEM: the SQP loop's QPs, the whole loop (sqp.hpp) and the
+// problem's parts above within it.
 enum Part { KINEMATICS, TORQUES, WRENCH_QP, DISTANCES, PROBES, TORQUE_DERIVATIVES, ROWS,
-            FEET_COM, PROJECTION, PART_COUNT };
+            FEET_COM, PROJECTION, SQP_QP, SQP_LOOP, SQP_PROBLEM, PART_COUNT };
 constexpr std::array<const char*, PART_COUNT> PART_NAMES{
     "kinematics", "torques", "wrench_qp", "distances", "probes", "torque_derivatives", "rows",
-    "feet_com", "projection"};
+    "feet_com", "projection", "sqp_qp", "sqp_loop", "sqp_problem"};
+// The problem's parts (WRENCH_QP is within TORQUES).
+constexpr std::array<Part, 8> PROBLEM_PARTS{KINEMATICS, TORQUES, DISTANCES, PROBES,
+                                            TORQUE_DERIVATIVES, ROWS, FEET_COM, PROJECTION};
 
 struct Timers {
   std::array<double, PART_COUNT> seconds{};
@@ -119,6 +127,37 @@ struct TorqueState {
   VectorXd torques, wrenches, nu;
   VectorXi active;
   double slack = 0.0, value = 0.0;
+};
+
+// Values at one q (linearization.Evaluation with native.NativeState): the scaled cost, the
+// feet errors h, the groups (COM edges, then the near pairs: margin − d), the torque state
+// and the near pairs with their distances and witness pieces.
+struct PointValues {
+  VectorXd x;
+  double cost = 0.0;
+  VectorXd eq, groups;
+  TorqueState torque;
+  VectorXi pairs;
+  VectorXd distances;
+  Pieces witnesses;
+  // As the Evaluation's cached properties: ‖h‖₁ + Σ max(g, 0), ‖h‖∞, max(0, max g), finite.
+  double violation() const {
+    return eq.cwiseAbs().sum() + groups.cwiseMax(0.0).sum();
+  }
+  double eq_violation() const { return eq.size() ? eq.cwiseAbs().maxCoeff() : 0.0; }
+  double ineq_violation() const {
+    return groups.size() ? std::max(0.0, groups.maxCoeff()) : 0.0;
+  }
+  bool finite() const { return std::isfinite(cost) && eq.allFinite() && groups.allFinite(); }
+};
+
+// First derivatives at one point (PostureKernel::derivatives): the cost's gradient (scaled),
+// the Gauss–Newton model when asked for, J_h, the COM rows and the pieces' rows.
+struct Derivatives {
+  VectorXd gradient;
+  MatrixXd model;  // empty without curvature
+  MatrixXd eq_jacobian, com_jacobian, piece_jacobian;
+  VectorXd com_values, piece_values;
 };
 
 class PostureKernel {
@@ -177,6 +216,11 @@ class PostureKernel {
       ground_[k] = ground_pairs(k) != 0.0;
     }
     centred_ = (geom_centers_.array() == 0.0).all();
+    geom_reach_ = geom_centers_.rowwise().norm() + geom_radii_;
+    queried_distance_.assign(static_cast<std::size_t>(n_pairs),
+                             std::numeric_limits<double>::quiet_NaN());
+    queried_first_.assign(static_cast<std::size_t>(n_pairs), SE3::Identity());
+    queried_second_.assign(static_cast<std::size_t>(n_pairs), SE3::Identity());
     const MatrixXd tilts = matrix("tilts");
     for (Index k = 0; k < tilts.rows() / 3; ++k) tilts_.push_back(tilts.middleRows(3 * k, 3));
     for (pinocchio::FrameIndex f : feet_) {
@@ -362,6 +406,29 @@ class PostureKernel {
       if (clearance < reach) out.push_back(static_cast<int>(k));
     }
     return out;
+  }
+
+  // How far any point of geometry g can have moved since it was at ``then``: its frame's
+  // translation plus its rotation's chord 2 sin(θ/2) times the geometry's reach from its
+  // frame origin (metres).
+  double displacement(Index g, const SE3& then) const {
+    const SE3& now = geom_data_.oMg[g];
+    const double cosine = std::clamp(
+        0.5 * ((then.rotation().transpose() * now.rotation()).trace() - 1.0), -1.0, 1.0);
+    return (now.translation() - then.translation()).norm() +
+           std::sqrt(2.0 - 2.0 * cosine) * geom_reach_(g);
+  }
+
+  // Whether a pair is surely still beyond ``reach``: its distance at its last query minus
+  // how far its two geometries moved since (a lower bound of the distance now) is beyond it,
+  // so the query would not make it a near pair. Exact culling: the near pairs and their
+  // distances are those of querying every candidate.
+  bool still_far(int pair, double reach) const {
+    const double last = queried_distance_[static_cast<std::size_t>(pair)];
+    if (!std::isfinite(last)) return false;
+    return last - displacement(first_[pair], queried_first_[static_cast<std::size_t>(pair)]) -
+               displacement(second_[pair], queried_second_[static_cast<std::size_t>(pair)]) >=
+           reach + CULLING_SLACK;
   }
 
   double distance(int pair) {
@@ -596,12 +663,22 @@ class PostureKernel {
 
   // x moved onto both feet's targets, or None (FeetProjection.project).
   bp::object project(const VectorXd& x, const bp::object& near) {
+    MatrixXd jacobian;
+    if (!near.is_none()) jacobian = bp::extract<MatrixXd>(near);
+    VectorXd moved;
+    return project_point(x, near.is_none() ? nullptr : &jacobian, moved) ? bp::object(moved)
+                                                                          : bp::object();
+  }
+
+  // x moved onto the feet's targets into ``out`` (false: they cannot be reached), with the
+  // chord method on ``near`` (a nearby point's J_h) first when given.
+  bool project_point(const VectorXd& x, const MatrixXd* near, VectorXd& out) {
     Scope scope(timers_, PROJECTION);
     VectorXd q = x;
     VectorXd error = feet_error(q);
     double worst = largest(error);
-    if (!near.is_none() && std::isfinite(worst)) {
-      const MatrixXd jacobian = bp::extract<MatrixXd>(near);
+    if (near && std::isfinite(worst)) {
+      const MatrixXd& jacobian = *near;
       if (!(chord_jacobian_.rows() == jacobian.rows() && chord_jacobian_.cols() == jacobian.cols() &&
             chord_jacobian_ == jacobian)) {
         chord_jacobian_ = jacobian;
@@ -622,15 +699,18 @@ class PostureKernel {
     }
     double damping = 1e-9;
     for (int it = 0; it < PROJECTION_ITERATIONS; ++it) {
-      if (!std::isfinite(worst)) return bp::object();
-      if (worst <= PROJECTION_TOLERANCE) return bp::object(q);
+      if (!std::isfinite(worst)) return false;
+      if (worst <= PROJECTION_TOLERANCE) {
+        out = q;
+        return true;
+      }
       pinocchio::computeJointJacobians(model_, data_, q);
       pinocchio::updateFramePlacements(model_, data_);
       const MatrixXd jacobian = feet_jacobian(data_);
       bool accepted = false;
       while (damping < 1e3) {
         FeetStep step = feet_step(jacobian, q, damping, nullptr);
-        if (!step.valid()) return bp::object();
+        if (!step.valid()) return false;
         VectorXd move = step(error);
         const double longest = largest(move);
         if (longest > PROJECTION_STEP) move *= PROJECTION_STEP / longest;
@@ -647,90 +727,93 @@ class PostureKernel {
         }
         damping *= 10.0;
       }
-      if (!accepted) return bp::object();
+      if (!accepted) return false;
     }
-    return worst <= PROJECTION_TOLERANCE ? bp::object(q) : bp::object();
+    if (worst > PROJECTION_TOLERANCE) return false;
+    out = q;
+    return true;
   }
 
   // -- the problem's protocol ----------------------------------------------------------------
 
-  // Values at q (PostureProblem.evaluate): (cost, eq, group_values, pairs, distances,
-  // torques, wrenches, nu, active, slack, torque_value, witness pieces...).
-  bp::tuple evaluate(const VectorXd& q) {
-    if (!q.allFinite()) return non_finite_evaluation();
+  // Values at q (PostureProblem.evaluate).
+  PointValues evaluate_point(const VectorXd& q) {
+    PointValues out;
+    out.x = q;
+    if (!q.allFinite()) {
+      // NaN values of the usual shapes and no pair near (what the reference computes there),
+      // without handing NaN to the collision queries.
+      const double nan = std::numeric_limits<double>::quiet_NaN();
+      const Index n_wrench = mode_ == GRAVITY ? 0 : SPATIAL * static_cast<Index>(feet_.size());
+      out.cost = nan;
+      out.eq = VectorXd::Constant(SPATIAL * static_cast<Index>(feet_.size()), nan);
+      out.groups = VectorXd::Constant(com_offsets_.size(), nan);
+      out.torque.torques = VectorXd::Constant(nominal_joints_.size(), nan);
+      out.torque.wrenches = VectorXd::Constant(n_wrench, nan);
+      out.torque.nu = VectorXd::Constant(mode_ == GRAVITY ? 0 : BASE_NV, nan);
+      out.torque.active.resize(0);
+      out.torque.slack = out.torque.value = nan;
+      out.pairs.resize(0);
+      out.distances.resize(0);
+      out.witnesses.resize(0);
+      return out;
+    }
     kinematics(q);
     const MatrixXd jc = foot_jacobians();
-    TorqueState torque = torque_state(q, jc);
+    out.torque = torque_state(q, jc);
     const VectorXd deviation = q.tail(nominal_joints_.size()) - nominal_joints_;
     const double closeness = nominal_weight_ * deviation.squaredNorm();
     const double reach = margin_ + activation_distance_;
     std::vector<int> near;
     std::vector<double> near_distances;
-    Pieces witnesses;
-    VectorXi pairs;
-    VectorXd distances;
     {
       Scope scope(timers_, DISTANCES);
       for (int k : candidates(reach)) {
+        if (still_far(k, reach)) continue;
         const double d = distance(k);
+        queried_distance_[static_cast<std::size_t>(k)] = d;
+        queried_first_[static_cast<std::size_t>(k)] = geom_data_.oMg[first_[k]];
+        queried_second_[static_cast<std::size_t>(k)] = geom_data_.oMg[second_[k]];
         if (d < reach) {
           near.push_back(k);
           near_distances.push_back(d);
         }
       }
       const Index n_near = static_cast<Index>(near.size());
-      witnesses.resize(n_near);
-      pairs.resize(n_near);
-      distances.resize(n_near);
+      out.witnesses.resize(n_near);
+      out.pairs.resize(n_near);
+      out.distances.resize(n_near);
       for (Index i = 0; i < n_near; ++i) {
-        pairs(i) = near[i];
-        distances(i) = near_distances[i];
-        witness(near[i], witnesses, i);
+        out.pairs(i) = near[i];
+        out.distances(i) = near_distances[i];
+        witness(near[i], out.witnesses, i);
       }
     }
-    const Index n_near = pairs.size();
+    const Index n_near = out.pairs.size();
     const Index n_com = com_offsets_.size();
-    VectorXd groups(n_com + n_near);
-    groups.head(n_com) = com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
-    groups.tail(n_near) = (margin_ - distances.array()).matrix();
-    const double cost = (torque.value + closeness) / cost_scale_;
-    return bp::make_tuple(cost, feet_values(data_), groups, pairs, distances, torque.torques,
-                          torque.wrenches, torque.nu, torque.active, torque.slack, torque.value,
-                          bp::make_tuple(witnesses.pairs, witnesses.points_a, witnesses.points_b,
-                                         witnesses.normals_a));
+    out.groups.resize(n_com + n_near);
+    out.groups.head(n_com) = com_values();
+    out.groups.tail(n_near) = (margin_ - out.distances.array()).matrix();
+    out.cost = (out.torque.value + closeness) / cost_scale_;
+    out.eq = feet_values(data_);
+    return out;
   }
 
-  // A point with a NaN or infinite coordinate: NaN values of the usual shapes and no pair near
-  // (what the reference computes there), without handing NaN to the collision queries.
-  bp::tuple non_finite_evaluation() const {
-    const double nan = std::numeric_limits<double>::quiet_NaN();
-    const Index n_feet = SPATIAL * static_cast<Index>(feet_.size());
-    const Index n_joints = nominal_joints_.size();
-    const Index n_wrench = mode_ == GRAVITY ? 0 : n_feet;
-    const Index n_nu = mode_ == GRAVITY ? 0 : BASE_NV;
-    Pieces none;
-    none.resize(0);
-    return bp::make_tuple(nan, VectorXd(VectorXd::Constant(n_feet, nan)),
-                          VectorXd(VectorXd::Constant(com_offsets_.size(), nan)), VectorXi(0), VectorXd(0),
-                          VectorXd(VectorXd::Constant(n_joints, nan)), VectorXd(VectorXd::Constant(n_wrench, nan)),
-                          VectorXd(VectorXd::Constant(n_nu, nan)), VectorXi(0), nan, nan,
-                          bp::make_tuple(none.pairs, none.points_a, none.points_b,
-                                         none.normals_a));
+  VectorXd com_values() const {
+    return com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
   }
 
-  bp::tuple non_finite_linearization(Index n_pieces, bool curvature) const {
-    const double nan = std::numeric_limits<double>::quiet_NaN();
-    const Index nv = model_.nv, n_feet = SPATIAL * static_cast<Index>(feet_.size());
-    const Index n_com = com_offsets_.size();
-    bp::object model;
-    if (curvature) model = bp::object(MatrixXd(MatrixXd::Constant(nv, nv, nan)));
-    return bp::make_tuple(VectorXd(VectorXd::Constant(nv, nan)), model,
-                          MatrixXd(MatrixXd::Constant(n_feet, nv, nan)),
-                          VectorXd(VectorXd::Constant(n_com, nan)),
-                          MatrixXd(MatrixXd::Constant(n_com, nv, nan)),
-                          VectorXd(VectorXd::Constant(n_pieces, nan)),
-                          MatrixXd(MatrixXd::Constant(n_pieces, nv, nan)));
+  // (cost, eq, group_values, pairs, distances, torques, wrenches, nu, active, slack,
+  // torque_value, witness pieces (pairs, points_a, points_b, normals_a)).
+  static bp::tuple values_tuple(const PointValues& v) {
+    const Pieces& w = v.witnesses;
+    return bp::make_tuple(v.cost, v.eq, v.groups, v.pairs, v.distances, v.torque.torques,
+                          v.torque.wrenches, v.torque.nu, v.torque.active, v.torque.slack,
+                          v.torque.value,
+                          bp::make_tuple(w.pairs, w.points_a, w.points_b, w.normals_a));
   }
+
+  bp::tuple evaluate(const VectorXd& q) { return values_tuple(evaluate_point(q)); }
 
   // The torque cost's gradient (and Gauss–Newton residual Jacobian R) at q with the state's
   // wrenches held (StaticTorque.linearize).
@@ -779,60 +862,85 @@ class PostureKernel {
     residual = tau_jac - ja.transpose() * response.topRows(n);
   }
 
-  // Derivatives at q (PostureProblem.linearize) for the given torque state and pieces:
-  // (gradient, curvature or None, eq_jacobian, com_values, com_jacobian, piece_values,
-  // piece_jacobian), the cost's in scaled units.
-  bp::tuple linearize(const VectorXd& q, const VectorXd& torques, const VectorXd& wrenches,
-                      const VectorXd& nu, const VectorXi& active, const VectorXi& piece_pairs,
-                      const MatrixXd& points_a, const MatrixXd& points_b,
-                      const MatrixXd& normals_a, bool curvature) {
-    if (!q.allFinite()) return non_finite_linearization(piece_pairs.size(), curvature);
+  // Derivatives at q (PostureProblem.linearize) for the given torque state and pieces, the
+  // cost's in scaled units (NaN everywhere at a non-finite q).
+  Derivatives derivatives(const VectorXd& q, const TorqueState& torque, const Pieces& pieces,
+                          bool curvature) {
+    Derivatives out;
+    const Index nv = model_.nv;
+    if (!q.allFinite()) {
+      const double nan = std::numeric_limits<double>::quiet_NaN();
+      const Index n_feet = SPATIAL * static_cast<Index>(feet_.size());
+      const Index n_com = com_offsets_.size(), n_pieces = pieces.size();
+      out.gradient = VectorXd::Constant(nv, nan);
+      if (curvature) out.model = MatrixXd::Constant(nv, nv, nan);
+      out.eq_jacobian = MatrixXd::Constant(n_feet, nv, nan);
+      out.com_values = VectorXd::Constant(n_com, nan);
+      out.com_jacobian = MatrixXd::Constant(n_com, nv, nan);
+      out.piece_values = VectorXd::Constant(n_pieces, nan);
+      out.piece_jacobian = MatrixXd::Constant(n_pieces, nv, nan);
+      return out;
+    }
     if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
     const MatrixXd jc = foot_jacobians();
-    VectorXd gradient;
     MatrixXd residual;
-    torque_derivatives(q, jc, torques, wrenches, nu, active, curvature, gradient, residual);
+    torque_derivatives(q, jc, torque.torques, torque.wrenches, torque.nu, torque.active,
+                       curvature, out.gradient, residual);
     const Index nj = nominal_joints_.size();
-    gradient.tail(nj) += 2.0 * nominal_weight_ * (q.tail(nj) - nominal_joints_);
-    gradient /= cost_scale_;
-    bp::object model;
+    out.gradient.tail(nj) += 2.0 * nominal_weight_ * (q.tail(nj) - nominal_joints_);
+    out.gradient /= cost_scale_;
     if (curvature) {
       MatrixXd gauss_newton = 2.0 * residual.transpose() * residual;
       if (nominal_weight_ > 0.0)
         gauss_newton.bottomRightCorner(nj, nj).diagonal().array() += 2.0 * nominal_weight_;
-      model = bp::object(MatrixXd(gauss_newton / cost_scale_));
+      out.model = gauss_newton / cost_scale_;
     }
-    MatrixXd eq_jacobian, com_jacobian;
-    VectorXd com_values;
     {
       Scope scope(timers_, FEET_COM);
-      eq_jacobian = feet_jacobian(data_, &jc);
-      com_values = com_normals_ * com_.head<2>() - (com_offsets_.array() - com_margin_).matrix();
-      com_jacobian = com_normals_ * com_jacobian_.topRows<2>();
+      out.eq_jacobian = feet_jacobian(data_, &jc);
+      out.com_values = com_values();
+      out.com_jacobian = com_normals_ * com_jacobian_.topRows<2>();
     }
+    piece_rows(pieces, out.piece_values, out.piece_jacobian);
+    return out;
+  }
+
+  // (gradient, curvature or None, eq_jacobian, com_values, com_jacobian, piece_values,
+  // piece_jacobian).
+  bp::tuple linearize(const VectorXd& q, const VectorXd& torques, const VectorXd& wrenches,
+                      const VectorXd& nu, const VectorXi& active, const VectorXi& piece_pairs,
+                      const MatrixXd& points_a, const MatrixXd& points_b,
+                      const MatrixXd& normals_a, bool curvature) {
+    TorqueState torque;
+    torque.torques = torques;
+    torque.wrenches = wrenches;
+    torque.nu = nu;
+    torque.active = active;
+    const Derivatives d =
+        derivatives(q, torque, pieces_of(piece_pairs, points_a, points_b, normals_a), curvature);
+    bp::object model;
+    if (curvature) model = bp::object(d.model);
+    return bp::make_tuple(d.gradient, model, d.eq_jacobian, d.com_values, d.com_jacobian,
+                          d.piece_values, d.piece_jacobian);
+  }
+
+  static Pieces pieces_of(const VectorXi& pairs, const MatrixXd& points_a,
+                          const MatrixXd& points_b, const MatrixXd& normals_a,
+                          const VectorXi* slots = nullptr) {
     Pieces pieces;
-    pieces.pairs = piece_pairs;
-    pieces.slots = VectorXi::Zero(piece_pairs.size());
+    pieces.pairs = pairs;
+    pieces.slots = slots ? *slots : VectorXi(VectorXi::Zero(pairs.size()));
     pieces.points_a = points_a;
     pieces.points_b = points_b;
     pieces.normals_a = normals_a;
-    VectorXd piece_values;
-    MatrixXd piece_jacobian;
-    piece_rows(pieces, piece_values, piece_jacobian);
-    return bp::make_tuple(gradient, model, eq_jacobian, com_values, com_jacobian, piece_values,
-                          piece_jacobian);
+    return pieces;
   }
 
   // Rows of pieces at q (Collisions.rows): (values, jacobian).
   bp::tuple rows(const VectorXd& q, const VectorXi& piece_pairs, const MatrixXd& points_a,
                  const MatrixXd& points_b, const MatrixXd& normals_a) {
     if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
-    Pieces pieces;
-    pieces.pairs = piece_pairs;
-    pieces.slots = VectorXi::Zero(piece_pairs.size());
-    pieces.points_a = points_a;
-    pieces.points_b = points_b;
-    pieces.normals_a = normals_a;
+    const Pieces pieces = pieces_of(piece_pairs, points_a, points_b, normals_a);
     VectorXd values;
     MatrixXd jacobian;
     piece_rows(pieces, values, jacobian);
@@ -844,13 +952,7 @@ class PostureKernel {
                          const MatrixXd& points_a, const MatrixXd& points_b,
                          const MatrixXd& normals_a) {
     if (!(queried_.size() == q.size() && queried_ == q)) kinematics(q);
-    Pieces witnesses;
-    witnesses.pairs = pairs;
-    witnesses.slots = VectorXi::Zero(pairs.size());
-    witnesses.points_a = points_a;
-    witnesses.points_b = points_b;
-    witnesses.normals_a = normals_a;
-    const Pieces found = probe(pairs, distances, witnesses);
+    const Pieces found = probe(pairs, distances, pieces_of(pairs, points_a, points_b, normals_a));
     return bp::make_tuple(found.pairs, found.slots, found.points_a, found.points_b,
                           found.normals_a);
   }
@@ -864,6 +966,141 @@ class PostureKernel {
   }
 
   VectorXd integrate_py(const VectorXd& q, const VectorXd& dq) const { return integrate(q, dq); }
+
+  // -- the SQP's loop (sqp.hpp) ------------------------------------------------------------
+
+  using Values = PointValues;
+  using PiecesType = Pieces;
+  static constexpr long SLOTS_PER_PAIR = 8;  // collisions.SLOTS_PER_PAIR: row key = 8 pair + slot
+
+  // The timer of the loop's QPs (sqp.hpp), running until destroyed.
+  Scope qp_timer() { return Scope(timers_, SQP_QP); }
+
+  static Pieces concatenate(const Pieces& a, const Pieces& b) {
+    Pieces out;
+    out.resize(a.size() + b.size());
+    out.pairs << a.pairs, b.pairs;
+    out.slots << a.slots, b.slots;
+    out.points_a << a.points_a, b.points_a;
+    out.points_b << a.points_b, b.points_b;
+    out.normals_a << a.normals_a, b.normals_a;
+    return out;
+  }
+
+  // The groups' keys at a point: the COM edges (−1, −2, …), then the near pairs.
+  std::vector<long> group_keys(const PointValues& v) const {
+    std::vector<long> keys;
+    for (Index i = 0; i < com_offsets_.size(); ++i) keys.push_back(-1 - i);
+    for (Index i = 0; i < v.pairs.size(); ++i) keys.push_back(v.pairs(i));
+    return keys;
+  }
+
+  // Joint bounds as bounds on dx; the base is free (PostureProblem.step_bounds).
+  void step_bounds(const VectorXd& x, VectorXd& lower, VectorXd& upper) const {
+    const Index nj = lower_.size();
+    lower = VectorXd::Constant(model_.nv, -std::numeric_limits<double>::infinity());
+    upper = VectorXd::Constant(model_.nv, std::numeric_limits<double>::infinity());
+    lower.tail(nj) = lower_ - x.tail(nj);
+    upper.tail(nj) = upper_ - x.tail(nj);
+  }
+
+  VectorXd difference(const VectorXd& q0, const VectorXd& q1) const {
+    return pinocchio::difference(model_, q0, q1);
+  }
+
+  // One local solve (sqp.SqpSolver.solve) from x0 with the settings ``options`` (SqpSettings'
+  // fields and the problem's gradient_scale), cut after ``seconds`` or when ``should_stop()``
+  // (None: never) is true; ``hessian`` (None: the initial one) warm-starts BFGS. Returns
+  // (status, iterations, evaluations, kkt, refined, enrichments, penalty, box, bfgs, the
+  // values at the last point (as evaluate's) and its x, its pieces (pairs, slots, points_a,
+  // points_b, normals_a)). Runs without the GIL (taken again to ask should_stop).
+  bp::tuple sqp(const VectorXd& x0, double sign, const bp::dict& options, double seconds,
+                const bp::object& should_stop, const bp::object& hessian) {
+    SqpOptions o;
+    auto number = [&](const char* key, double& field) {
+      if (options.has_key(key)) field = bp::extract<double>(options[key]);
+    };
+    auto integer = [&](const char* key, int& field) {
+      if (options.has_key(key)) field = bp::extract<int>(options[key]);
+    };
+    integer("max_iterations", o.max_iterations);
+    integer("max_backtracks", o.max_backtracks);
+    integer("max_enrichments", o.max_enrichments);
+    number("kkt_tolerance", o.kkt_tolerance);
+    number("eq_tolerance", o.eq_tolerance);
+    number("ineq_tolerance", o.ineq_tolerance);
+    number("max_step", o.max_step);
+    number("min_step", o.min_step);
+    number("box_growth", o.box_growth);
+    number("box_full_fraction", o.box_full_fraction);
+    number("initial_hessian", o.initial_hessian);
+    number("max_curvature", o.max_curvature);
+    number("armijo", o.armijo);
+    number("backtrack", o.backtrack);
+    number("initial_penalty", o.initial_penalty);
+    number("max_penalty", o.max_penalty);
+    number("penalty_margin", o.penalty_margin);
+    number("penalty_memory", o.penalty_memory);
+    number("infeasible_penalty_growth", o.infeasible_penalty_growth);
+    number("penalty_descent", o.penalty_descent);
+    number("elastic_penalty", o.elastic_penalty);
+    number("elastic_penalty_factor", o.elastic_penalty_factor);
+    number("elastic_penalty_cut", o.elastic_penalty_cut);
+    number("elastic_regularization", o.elastic_regularization);
+    number("gradient_scale", o.gradient_scale);
+    const std::string refine = bp::extract<std::string>(options["refine"]);
+    o.refine = refine == "kink" ? RefineMode::KINK : refine == "adaptive" ? RefineMode::ADAPTIVE
+               : refine == "always" ? RefineMode::ALWAYS : RefineMode::NEVER;
+    const MatrixXd warm = hessian.is_none() ? MatrixXd() : MatrixXd(bp::extract<MatrixXd>(hessian));
+    using Clock = std::chrono::steady_clock;
+    const auto deadline = std::isfinite(seconds)
+        ? Clock::now() + std::chrono::duration_cast<Clock::duration>(
+              std::chrono::duration<double>(std::max(seconds, 0.0)))
+        : Clock::time_point::max();
+    bool raised = false;  // should_stop raised: its Python error is set, rethrown below
+    std::function<bool()> stop;
+    if (!should_stop.is_none()) {
+      stop = [&]() {
+        const PyGILState_STATE gil = PyGILState_Ensure();
+        bool answer = true;
+        try {
+          answer = bp::extract<bool>(should_stop());
+        } catch (const bp::error_already_set&) {
+          raised = true;
+        }
+        PyGILState_Release(gil);
+        return answer;
+      };
+    }
+    SqpLoop<PostureKernel> loop(*this, o);
+    SqpLoop<PostureKernel>::State state;
+    auto problem_seconds = [&]() {
+      double total = 0.0;
+      for (Part part : PROBLEM_PARTS) total += timers_.seconds[part];
+      return total;
+    };
+    const double problem_before = problem_seconds();
+    {
+      PyThreadState* released = PyEval_SaveThread();
+      Scope scope(timers_, SQP_LOOP);
+      try {
+        state = loop.solve(x0, sign, deadline, stop, warm);
+      } catch (...) {
+        PyEval_RestoreThread(released);
+        throw;
+      }
+      PyEval_RestoreThread(released);
+    }
+    timers_.seconds[SQP_PROBLEM] += problem_seconds() - problem_before;
+    timers_.calls[SQP_PROBLEM] += 1;
+    if (raised) bp::throw_error_already_set();
+    const Pieces& p = state.lin.pieces;
+    return bp::make_tuple(
+        bp::make_tuple(status_name(state.status), state.iterations, state.evaluations, state.kkt,
+                       state.refined, state.enrichments, state.penalty, state.box),
+        state.bfgs, values_tuple(state.lin.ev), state.lin.ev.x,
+        bp::make_tuple(p.pairs, p.slots, p.points_a, p.points_b, p.normals_a));
+  }
 
   // {part: (seconds, calls)} since the last reset.
   bp::dict timings() const {
@@ -896,6 +1133,10 @@ class PostureKernel {
   VectorXd pair_radii_, deepest_;
   MatrixXd geom_centers_;
   VectorXd geom_radii_;
+  VectorXd geom_reach_;  // per geometry: the farthest any of its points is from its frame, m
+  // Per pair: its distance at its last query and where its two geometries were then.
+  std::vector<double> queried_distance_;
+  std::vector<SE3> queried_first_, queried_second_;
   bool centred_ = false;
   MatrixXd support_masks_;
   double margin_ = 0.0, activation_distance_ = 0.0, probe_band_ = 0.0;
@@ -922,6 +1163,25 @@ bp::tuple dual_qp(const MatrixXd& H, const VectorXd& c, const MatrixXd& A_eq,
   return bp::make_tuple(r.solved, r.x, r.eq_multipliers, r.ineq_multipliers, r.iterations);
 }
 
+// The SQP's QP (bounds as rows) on its own, for the tests against DAQP:
+// (solved, x, ν, μ, w, iterations).
+// ``rows``, ``at_upper``, ``at_lower``: a warm start (ActiveSet), lists of indices.
+bp::tuple bounded_qp(const MatrixXd& H, const VectorXd& c, const MatrixXd& A_eq,
+                     const VectorXd& b_eq, const MatrixXd& A_in, const VectorXd& b_in,
+                     const VectorXd& lower, const VectorXd& upper, const bp::list& rows,
+                     const bp::list& at_upper, const bp::list& at_lower) {
+  auto indices = [](const bp::list& list) {
+    std::vector<int> out;
+    for (Index i = 0; i < bp::len(list); ++i) out.push_back(bp::extract<int>(list[i]));
+    return out;
+  };
+  const ActiveSet start{indices(rows), indices(at_upper), indices(at_lower)};
+  const BoundedQpResult r =
+      solve_bounded_qp(H, c, A_eq, b_eq, A_in, b_in, lower, upper, start);
+  return bp::make_tuple(r.solved, r.x, r.eq_multipliers, r.ineq_multipliers,
+                        r.bound_multipliers, r.iterations);
+}
+
 }  // namespace mpm_native
 
 BOOST_PYTHON_MODULE(_native) {
@@ -941,7 +1201,9 @@ BOOST_PYTHON_MODULE(_native) {
       .def("pair_distances", &PostureKernel::pair_distances)
       .def("project", &PostureKernel::project)
       .def("integrate", &PostureKernel::integrate_py)
+      .def("sqp", &PostureKernel::sqp)
       .def("timings", &PostureKernel::timings)
       .def("reset_timings", &PostureKernel::reset_timings);
   bp::def("dual_qp", &mpm_native::dual_qp);
+  bp::def("bounded_qp", &mpm_native::bounded_qp);
 }
