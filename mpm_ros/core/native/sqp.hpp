@@ -316,14 +316,20 @@ class SqpLoop {
     answer.solution = bounded(qp, start);
     if (answer.solution.solved) return answer;
     answer.relaxed = true;
+    // The elastic QP starts with every slack at 0 (its bound held) and the rows and bounds of
+    // the warm start: the dual method's own start, the unconstrained minimum, puts the slacks
+    // at −price / ELASTIC_REGULARIZATION (~ −1e6) and then takes each back one by one.
+    const Eigen::Index n = qp.c.size();
+    ActiveSet elastic_start = start;
+    for (Eigen::Index j = n; j < n + 2 * qp.b_eq.size() + qp.b_in.size(); ++j)
+      elastic_start.lower.push_back(static_cast<int>(j));
     double price = std::max(s_.elastic_penalty, s_.elastic_penalty_factor * penalty);
-    BoundedQpResult relaxed = bounded(elastic(qp, price));
+    BoundedQpResult relaxed = bounded(elastic(qp, price), elastic_start);
     while (!relaxed.solved && price > s_.elastic_penalty) {
       price = std::max(s_.elastic_penalty, s_.elastic_penalty_cut * price);
-      relaxed = bounded(elastic(qp, price));
+      relaxed = bounded(elastic(qp, price), elastic_start);
     }
     if (!relaxed.solved) throw SqpHandoff();  // the reference tries OSQP
-    const Eigen::Index n = qp.c.size();
     answer.solution.solved = true;
     answer.solution.x = relaxed.x.head(n);
     answer.solution.eq_multipliers = relaxed.eq_multipliers;
