@@ -261,9 +261,11 @@ def test_speed_parts_table_names_every_part(capsys) -> None:
     speed.main(['--parts', '1'])
     table = capsys.readouterr().out
     for part in ('kinematics', 'torques + wrench QP', 'distances', 'feet projection',
-                 'QP (DAQP', 'the SQP in Python', '**one iteration**', 'iterations per solve'):
+                 'QP (DAQP', "the compiled loop's own", 'the SQP in Python',
+                 '**one iteration**', 'iterations per solve'):
         assert part in table
-    assert 'native / nominal' in table and 'python / nominal' in table
+    for variant in ('loop', 'kernel', 'reference'):
+        assert f'{variant} / nominal' in table
 
 
 def test_groups_at_coarser_radii_and_arm_solves() -> None:

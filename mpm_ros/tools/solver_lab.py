@@ -67,6 +67,9 @@ class Counts:
 class CountingProblem:
     """A problem that counts the solver's calls (everything else passes through)."""
 
+    # The calls are counted in the Python loop: no compiled one, which makes its own inside.
+    compiled_sqp = None
+
     def __init__(self, problem: Any) -> None:
         """Wrap ``problem``."""
         self._problem = problem
