@@ -123,18 +123,21 @@ def test_compiled_loop_finds_the_reference_minima_and_they_certify(robot, reques
 
 @pytest.mark.parametrize('robot', ['warec1', 'generated'])
 @pytest.mark.parametrize('kind', ['uniform', 'maximum'])
-def test_compiled_minima_from_far_starts_certify(robot, kind, request):
+@pytest.mark.parametrize('compiled_elastic', [False, True])
+def test_compiled_minima_from_far_starts_certify(robot, kind, compiled_elastic, request):
     """From uniform samples and around the maximum: as many certified minima as the reference.
 
     Certified by the reference certificate on the Python engine; on the generated robot some
     converged points are not minima for either loop (from uniform samples none of 4, measured:
-    saddles of its flat valleys).
+    saddles of its flat valleys). With ``compiled_elastic`` the compiled loop solves the
+    inconsistent QPs of these starts itself; without, it hands them to the reference.
     """
     compiled, reference = request.getfixturevalue(robot)
     certified = {True: 0, False: 0}
     for x0 in starts(compiled, 4, 7, kind):
         for compiled_loop in (True, False):
-            result = SqpSolver(compiled, SqpSettings(compiled_loop=compiled_loop)).solve(x0)
+            settings = SqpSettings(compiled_loop=compiled_loop, compiled_elastic=compiled_elastic)
+            result = SqpSolver(compiled, settings).solve(x0)
             assert result.status in ('converged', 'stalled', 'iteration_limit')
             if result.converged:
                 certified[compiled_loop] += certify(reference, result.x,

@@ -129,6 +129,11 @@ class SqpSettings:
             posture problem on the native engine: ``native/sqp.hpp``, the same steps with an
             exact QP of its own) for the BFGS model and the exact QP; False: this module's
             loop, the reference, whatever the engine.
+        compiled_elastic: the compiled loop solves the elastic QP too (an inconsistent QP's
+            relaxation) with its dense dual method; False: it hands the solve to this loop
+            (DAQP) at its first inconsistent QP — the dual method took about 4.9 ms an
+            iteration from uniform starts against about 1 ms for this loop on the kernel
+            (`mpm-speed --parts 4`, S1).
 
     """
 
@@ -160,6 +165,7 @@ class SqpSettings:
     elastic_penalty_cut: float = 0.1
     regularization: float = 1e-4
     compiled_loop: bool = True
+    compiled_elastic: bool = False
 
     def __post_init__(self) -> None:
         """Refuse values that would make the solver loop, diverge or stop at once."""

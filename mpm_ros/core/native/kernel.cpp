@@ -1048,6 +1048,8 @@ class PostureKernel {
     number("elastic_penalty_cut", o.elastic_penalty_cut);
     number("elastic_regularization", o.elastic_regularization);
     number("gradient_scale", o.gradient_scale);
+    if (options.has_key("compiled_elastic"))
+      o.compiled_elastic = bp::extract<bool>(options["compiled_elastic"]);
     const std::string refine = bp::extract<std::string>(options["refine"]);
     o.refine = refine == "kink" ? RefineMode::KINK : refine == "adaptive" ? RefineMode::ADAPTIVE
                : refine == "always" ? RefineMode::ALWAYS : RefineMode::NEVER;

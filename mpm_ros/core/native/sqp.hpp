@@ -62,6 +62,7 @@ struct SqpOptions {
   double infeasible_penalty_growth = 2.0, penalty_descent = 0.5;
   double elastic_penalty = 10.0, elastic_penalty_factor = 10.0, elastic_penalty_cut = 0.1;
   double elastic_regularization = 1e-4;  // qp.ELASTIC_REGULARIZATION
+  bool compiled_elastic = false;         // SqpSettings.compiled_elastic
   double gradient_scale = 1.0;           // the problem's
 };
 
@@ -316,6 +317,9 @@ class SqpLoop {
     answer.solution = bounded(qp, start);
     if (answer.solution.solved) return answer;
     answer.relaxed = true;
+    // The dense dual method is slower than DAQP on the elastic QP's many bounds (measured
+    // 4.9 ms against ~1 ms per iteration from uniform starts): the reference goes on.
+    if (!s_.compiled_elastic) throw SqpHandoff();
     // The elastic QP starts with every slack at 0 (its bound held) and the rows and bounds of
     // the warm start: the dual method's own start, the unconstrained minimum, puts the slacks
     // at −price / ELASTIC_REGULARIZATION (~ −1e6) and then takes each back one by one.
