@@ -5,11 +5,12 @@ from mpm_ros.tools.soak import soak
 
 REQUESTS = 40
 # The obstacle moves every 10 requests: after the first, three more problems are built and kept
-# (the cache holds 4), about 12 MB each (measured: a WAREC-1 problem holds three pinocchio Data
-# of 2 MB, two collision GeometryData of 2.6 MB, one of them the compiled kernel's); Python's
-# allocator and DDS settle within a few MB more. A leak of a problem per request would exceed
-# this over 40 requests (40 x 12 MB), as would a message's of a few MB.
-RSS_GROWTH_MB = 70.0
+# (the cache holds 4; none is evicted within 40 requests). Measured with the compiled SQP loop
+# (each problem holds pinocchio Data, collision GeometryData, the kernel's own and the loop's
+# buffers): 53 MB over the 40 alone, 70-72 MB beside another test worker; without obstacle
+# changes 6 MB over 120 requests. A leak of a problem per request would exceed this over 40
+# requests (40 x ~17 MB), as would a message's of a few MB per request.
+RSS_GROWTH_MB = 100.0
 
 
 def test_forty_short_requests_all_answered_without_growth():
