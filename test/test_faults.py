@@ -226,3 +226,36 @@ def test_a_message_torn_by_a_killed_worker_does_not_hang_the_reader(torn):
     np.testing.assert_array_equal(messages[0][2], payload)
     assert reader.read() == []
     results.close()
+
+
+def _wait_for_stop(flag, forever: bool) -> None:
+    """A worker's view of the stop flag: until it is set (or, ``forever``, until killed)."""
+    while forever or not flag.is_set():
+        flag.is_set()
+
+
+def test_the_stop_flag_reaches_workers_and_survives_a_worker_killed_reading_it():
+    import multiprocessing as mp
+
+    from mpm_ros.core.workers import StopFlag
+
+    context = mp.get_context('spawn')
+    flag = StopFlag(context)
+    reader = context.Process(target=_wait_for_stop, args=(flag, False))
+    reader.start()
+    time.sleep(0.5)
+    flag.set()
+    reader.join(timeout=60.0)
+    assert reader.exitcode == 0  # it saw the flag set by this process
+    flag.clear()
+    # A worker killed in the middle of reading the flag (it reads nothing else) holds no lock
+    # that the next set() would wait for: multiprocessing.Event's did.
+    busy = context.Process(target=_wait_for_stop, args=(flag, True))
+    busy.start()
+    time.sleep(1.0)
+    os.kill(busy.pid, signal.SIGKILL)
+    busy.join(timeout=10.0)
+    done = threading.Event()
+    threading.Thread(target=lambda: (flag.set(), flag.clear(), flag.set(), done.set()),
+                     daemon=True).start()
+    assert done.wait(10.0) and flag.is_set()

@@ -23,6 +23,7 @@ solved nothing).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+import ctypes
 from dataclasses import dataclass, replace
 import multiprocessing as mp
 import os
@@ -189,6 +190,32 @@ def _worker_main(tasks: Any, results: Any, stop: Any) -> None:
         results.put((task.request_id, 'done', os.getpid()))
 
 
+class StopFlag:
+    """The pool's "stop now" flag, shared with the workers without a lock.
+
+    ``multiprocessing.Event`` guards its flag with a lock in shared memory: a worker killed
+    while it asked ``is_set()`` (the compiled SQP loop asks every iteration) leaves that lock
+    held, and the parent's next ``set()`` blocks for good. One byte written by one process and
+    read by the others needs no lock.
+    """
+
+    def __init__(self, context: Any) -> None:
+        """A cleared flag in shared memory of ``context`` (a multiprocessing context)."""
+        self._flag = context.RawValue(ctypes.c_bool, False)
+
+    def is_set(self) -> bool:
+        """Whether the workers are to stop."""
+        return bool(self._flag.value)
+
+    def set(self) -> None:
+        """Ask every worker to stop."""
+        self._flag.value = True
+
+    def clear(self) -> None:
+        """Let the workers solve again (a new request)."""
+        self._flag.value = False
+
+
 class MessageReader:
     """Whole messages from a worker's result queue, read without ever blocking.
 
@@ -254,7 +281,7 @@ class WorkerPool:
     def __init__(self) -> None:
         """Create the stop event; processes start lazily in :meth:`ensure`."""
         self._ctx = mp.get_context('spawn')
-        self.stop = self._ctx.Event()
+        self.stop = StopFlag(self._ctx)
         self._workers: list[_Worker] = []
         self._next_request = 0
 
@@ -380,4 +407,5 @@ class WorkerPool:
 
 
 __all__ = ['PREPARE_TIMEOUT_S', 'WORKERS_PER_CORE', 'MessageReader', 'Prepare', 'ProblemCache',
-           'ProblemSpec', 'Task', 'WorkerPool', 'max_workers', 'start_indices', 'usable_cores']
+           'ProblemSpec', 'StopFlag', 'Task', 'WorkerPool', 'max_workers', 'start_indices',
+           'usable_cores']
