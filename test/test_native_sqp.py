@@ -147,6 +147,75 @@ def test_compiled_minima_from_far_starts_certify(robot, kind, compiled_elastic, 
         assert certified[True] >= 3
 
 
+class CountingSolver(SqpSolver):
+    """An SqpSolver counting what its own loop did and what the compiled loop asked of it."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.relaxed_here = self.own_iterations = self.relaxations = self.compiled_runs = 0
+        self.asked = False
+
+    def _solve_qp(self, qp, penalty):
+        solution, relaxed = super()._solve_qp(qp, penalty)
+        self.relaxed_here += relaxed and not self.asked
+        return solution, relaxed
+
+    def _update_box(self, *args):
+        self.own_iterations += 1  # once per iteration of this loop
+        return super()._update_box(*args)
+
+    def _relax_for_compiled(self, *qp_and_penalty):
+        self.asked = True
+        try:
+            step = super()._relax_for_compiled(*qp_and_penalty)
+        finally:
+            self.asked = False
+        self.relaxations += step is not None and step[4]
+        return step
+
+    def _compiled(self, *args):
+        self.compiled_runs += 1
+        return super()._compiled(*args)
+
+
+def test_inconsistent_qps_stay_in_the_compiled_loop(warec1):
+    """Inconsistent QPs go to DAQP through the callback; the solve stays in C++.
+
+    From uniform samples the first QPs are inconsistent: DAQP solves their elastic form and
+    the solve goes on in C++, its first step the reference's. An iteration handed back (an
+    enrichment) is the only one the Python loop takes: the compiled loop goes on after it. A
+    relaxation that fails hands its iteration back instead.
+    """
+    compiled, _ = warec1
+    relaxed_solves = 0
+    limit = SqpSettings().max_enrichments + 1  # the handed-back iteration and its enrichments
+    for x0 in starts(compiled, 4, 7, 'uniform'):
+        solver = CountingSolver(compiled)
+        result = solver.solve(x0)
+        assert result.status in ('converged', 'stalled', 'iteration_limit')
+        assert solver.relaxed_here == 0
+        assert solver.own_iterations <= limit * (solver.compiled_runs - 1) + limit
+        relaxed_solves += solver.relaxations > 0
+        if solver.relaxations:
+            early = SqpSettings(max_iterations=1)
+            ours = SqpSolver(compiled, early).solve(x0)
+            theirs = SqpSolver(compiled, replace(early, compiled_loop=False)).solve(x0)
+            np.testing.assert_allclose(ours.x, theirs.x, rtol=0.0, atol=FIRST_STEPS)
+    assert relaxed_solves >= 2  # measured: 2 of these 4 starts (10 and 3 relaxations)
+
+    class Failing(CountingSolver):
+        def _relax_for_compiled(self, *qp_and_penalty):
+            self.relaxations += 1
+            return None
+
+    for x0 in starts(compiled, 4, 7, 'uniform'):
+        failing = Failing(compiled)
+        handed = failing.solve(x0)
+        assert handed.status in ('converged', 'stalled', 'iteration_limit')
+        # Each failed relaxation: the iteration repeated here, elastic (DAQP or OSQP).
+        assert failing.relaxed_here >= failing.relaxations
+
+
 def test_compiled_maximization_matches_the_reference(warec1):
     compiled, _ = warec1
     ours = SqpSolver(compiled).solve(compiled.nominal_x, 'maximize')

@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin  # also loads the libraries the extension links against
 
 from mpm_ros.core.linearization import Evaluation, Linearization
+from mpm_ros.core.qp import Relaxation
 from mpm_ros.core.terms.collisions import Collisions, PairState, Pieces
 from mpm_ros.core.terms.static_torque import TorqueState
 from mpm_ros.core.types import FloatArray
@@ -48,6 +49,9 @@ except ImportError as exc:  # pragma: no cover - exercised where the extension i
     IMPORT_ERROR = str(exc)
 
 Engine = Literal['auto', 'native', 'python']
+# The reference loop's state at an iterate, for the compiled loop to go on from:
+# (penalty, box, refined, evaluations, iterations) as in sqp._Iterate.
+SqpResume = tuple[float, float, bool, int, int]
 ENGINES: tuple[Engine, ...] = ('auto', 'native', 'python')
 
 
@@ -200,17 +204,22 @@ class NativeEngine:
 
     def sqp(self, x0: FloatArray, sign: float, options: Mapping[str, object], seconds: float,
             should_stop: Callable[[], bool] | None, hessian: FloatArray | None,
+            relax: Relaxation | None = None, resume: SqpResume | None = None,
             ) -> tuple[NativeRun, Evaluation, Pieces]:
         """One local solve by the kernel's SQP loop (``native/sqp.hpp``).
 
         ``options``: the SQP's settings by name (:class:`~mpm_ros.core.sqp.SqpSettings`' fields,
         ``gradient_scale``, ``elastic_regularization``); ``seconds``: the time left (inf: no
-        deadline); ``should_stop`` is asked once per iteration. Returns the loop's state, the
+        deadline); ``should_stop`` is asked once per iteration; ``relax`` (None: the iteration
+        goes back to the caller) solves an inconsistent QP's elastic form
+        (:data:`Relaxation`); ``resume`` goes on from the reference loop's iterate x0 (after an
+        iteration handed back) instead of starting a solve there. Returns the loop's state, the
         values at its last point and that point's pieces (the rows of its linearization).
         """
         info, bfgs, values, x, pieces = self._kernel.sqp(
             np.ascontiguousarray(x0, dtype=float), float(sign), dict(options), float(seconds),
-            should_stop, None if hessian is None else np.ascontiguousarray(hessian, dtype=float))
+            should_stop, None if hessian is None else np.ascontiguousarray(hessian, dtype=float),
+            relax, resume)
         status, iterations, evaluations, kkt, refined, enrichments, penalty, box = info
         run = NativeRun(str(status), int(iterations), int(evaluations), float(kkt),
                         bool(refined), int(enrichments), float(penalty), float(box),
@@ -234,4 +243,5 @@ class NativeEngine:
         return None if moved is None else np.asarray(moved)
 
 
-__all__ = ['ENGINES', 'Engine', 'NativeEngine', 'NativeRun', 'NativeState', 'available']
+__all__ = ['ENGINES', 'Engine', 'NativeEngine', 'NativeRun', 'NativeState', 'SqpResume',
+           'available']

@@ -41,9 +41,18 @@ from mpm_ros.core.errors import (
 )
 from mpm_ros.core.kinematics import Kinematics, KinematicsModel
 from mpm_ros.core.linearization import Evaluation, Linearization
-from mpm_ros.core.native import ENGINES, Engine, NativeEngine, NativeRun, NativeState, available
+from mpm_ros.core.native import (
+    ENGINES,
+    Engine,
+    NativeEngine,
+    NativeRun,
+    NativeState,
+    SqpResume,
+    available,
+)
 from mpm_ros.core.obstacles import Obstacle
 from mpm_ros.core.posture import Feasibility, FootLoad, Posture
+from mpm_ros.core.qp import Relaxation
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.terms.collisions import Collisions, PairState, Pieces, collision_geometry
 from mpm_ros.core.terms.feet import FeetPoses, FeetProjection, flat_targets
@@ -434,7 +443,8 @@ class PostureProblem:
 
     def compiled_sqp(self, x0: FloatArray, sign: float, options: Mapping[str, object],
                      seconds: float, should_stop: Callable[[], bool] | None,
-                     hessian: FloatArray | None) -> tuple[NativeRun, Linearization] | None:
+                     hessian: FloatArray | None, relax: Relaxation | None = None,
+                     resume: SqpResume | None = None) -> tuple[NativeRun, Linearization] | None:
         """A local solve by the kernel's SQP loop (:meth:`NativeEngine.sqp`), None without it.
 
         Returns the loop's state and the linearization at its last point (the rows it used).
@@ -442,7 +452,7 @@ class PostureProblem:
         if self.native is None:
             return None
         run, evaluation, pieces = self.native.sqp(x0, sign, options, seconds, should_stop,
-                                                  hessian)
+                                                  hessian, relax, resume)
         return run, self._native_rows(evaluation, pieces)
 
     def enrich(self, lin: Linearization, trial: Evaluation) -> Linearization:

@@ -23,6 +23,7 @@ solution polishing, slower but independent.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 import math
 import signal
@@ -37,6 +38,13 @@ from mpm_ros.core.errors import ConfigError, choices_message
 from mpm_ros.core.types import FloatArray
 
 QpStatus = Literal['solved', 'infeasible', 'failed']
+# A compiled SQP loop's QP solved in Python once one was inconsistent (native/sqp.hpp's
+# Relaxation): from (P, c, A_eq, b_eq, A_in, b_in, lower, upper, penalty) the step, elastic
+# when the rows are inconsistent, and its multipliers: (x, eq, ineq, bound, elastic); None
+# when no form was solved.
+RelaxedStep = tuple[FloatArray, FloatArray, FloatArray, FloatArray, bool]
+Relaxation = Callable[[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                       FloatArray, FloatArray, float], 'RelaxedStep | None']
 QpSolverName = Literal['daqp', 'osqp']
 QP_SOLVERS: tuple[QpSolverName, ...] = ('daqp', 'osqp')
 INFINITY = 1e30  # DAQP's and OSQP's "no bound"
@@ -333,4 +341,4 @@ def elastic(qp: QpProblem, penalty: float) -> ElasticQp:
 
 
 __all__ = ['DaqpSolver', 'ElasticQp', 'OsqpSolver', 'QP_SOLVERS', 'QpLayout', 'QpProblem',
-           'QpSolution', 'QpSolver', 'elastic', 'qp_solver']
+           'QpSolution', 'QpSolver', 'RelaxedStep', 'Relaxation', 'elastic', 'qp_solver']

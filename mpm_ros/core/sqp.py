@@ -40,8 +40,10 @@ model that still cannot decrease the merit takes the pieces the rejected step me
 
 This loop is the reference. A problem may offer a compiled one (``compiled_sqp``: the posture
 problem on the native engine, :mod:`mpm_ros.core.native`), which :meth:`SqpSolver.solve` then
-runs for the BFGS model and the exact QP (``SqpSettings.compiled_loop``); where it hands an
-iteration back, this loop goes on from the state it returns.
+runs for the BFGS model and the exact QP (``SqpSettings.compiled_loop``); it asks this loop's
+QP solver for the QPs after an inconsistent one (a :data:`~mpm_ros.core.qp.Relaxation`), and
+where it hands an iteration back this loop takes that iteration from the state it returns and
+the compiled loop resumes after it.
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ from mpm_ros.core.qp import (
     QpProblem,
     QpSolution,
     QpSolverName,
+    RelaxedStep,
     elastic,
     qp_solver,
 )
@@ -395,6 +398,10 @@ class SqpSolver:
         solution = self._qp.solve(qp)
         if solution.solved:
             return solution, False
+        return self._relaxed(qp, penalty), True
+
+    def _relaxed(self, qp: QpProblem, penalty: float) -> QpSolution:
+        """The step of the elastic form of an inconsistent ``qp`` (its price from ``penalty``)."""
         s = self.settings
         price = max(s.elastic_penalty, s.elastic_penalty_factor * penalty)
         soft = elastic(qp, price)
@@ -409,7 +416,19 @@ class SqpSolver:
         if not relaxed.solved and not isinstance(self._qp, OsqpSolver):
             # An ill-conditioned elastic QP can defeat the active-set solver: ADMM still copes.
             relaxed = OsqpSolver().solve(soft.qp)
-        return soft.step(relaxed), True
+        return soft.step(relaxed)
+
+    def _relax_for_compiled(self, P: FloatArray, c: FloatArray, A_eq: FloatArray,
+                            b_eq: FloatArray, A_in: FloatArray, b_in: FloatArray,
+                            lower: FloatArray, upper: FloatArray, penalty: float,
+                            ) -> RelaxedStep | None:
+        """A QP of the compiled loop solved by this loop's QP solver (a Relaxation)."""
+        step, relaxed = self._solve_qp(QpProblem(P, c, A_eq, b_eq, A_in, b_in, lower, upper),
+                                       penalty)
+        if not step.solved:
+            return None
+        return (step.x, step.eq_multipliers, step.ineq_multipliers, step.bound_multipliers,
+                relaxed)
 
     @one_blas_thread
     def solve(self, x0: FloatArray, sense: Sense = 'minimize', deadline: float | None = None,
@@ -476,6 +495,12 @@ class SqpSolver:
             it.lin = new_lin
             if not new_lin.finite:
                 status = 'nonfinite'
+            elif compiled is not None:
+                # The iteration the compiled loop handed back is taken: it goes on from here.
+                compiled = self._compiled(new_lin.x, sign, curvature, deadline, should_stop,
+                                          it.bfgs, (it, iteration))
+                if compiled is not None:
+                    it, status, iteration = compiled
         ev = it.lin.evaluation
         return SqpResult(x=ev.x, cost=float(ev.cost), status=status, iterations=iteration,
                          evaluations=it.evaluations, kkt_residual=float(it.kkt),
@@ -485,13 +510,15 @@ class SqpSolver:
 
     def _compiled(self, x0: FloatArray, sign: float, curvature: bool, deadline: float | None,
                   should_stop: Callable[[], bool] | None, hessian: FloatArray | None,
+                  resume: tuple[_Iterate, int] | None = None,
                   ) -> tuple[_Iterate, SqpStatus, int] | None:
         """The solve by the problem's compiled loop, when it has one for these settings.
 
         Returns the state where the loop stopped, its status and its iterations; this loop
-        goes on from there when the compiled one handed an iteration back ('handoff': the
-        status is then 'iteration_limit') and decides a stall's verdict. None: no compiled
-        loop (the engine, the Gauss–Newton model, OSQP, ``compiled_loop`` off).
+        takes the iteration the compiled one handed back ('handoff': the status is then
+        'iteration_limit') and decides a stall's verdict. ``resume`` (this loop's state at
+        the iterate x0 and its iteration count) goes on from there. None: no compiled loop
+        (the engine, the Gauss–Newton model, OSQP, ``compiled_loop`` off).
         """
         s = self.settings
         run_compiled = getattr(self.problem, 'compiled_sqp', None)
@@ -500,7 +527,11 @@ class SqpSolver:
         options = {**asdict(s), 'gradient_scale': self.problem.gradient_scale,
                    'elastic_regularization': ELASTIC_REGULARIZATION}
         seconds = math.inf if deadline is None else deadline - time.monotonic()
-        answer = run_compiled(x0, sign, options, seconds, should_stop, hessian)
+        state = None if resume is None else \
+            (resume[0].penalty, resume[0].box, resume[0].refined, resume[0].evaluations,
+             resume[1])
+        answer = run_compiled(x0, sign, options, seconds, should_stop, hessian,
+                              self._relax_for_compiled, state)
         if answer is None:
             return None
         run, lin = answer

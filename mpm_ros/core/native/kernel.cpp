@@ -1013,9 +1013,14 @@ class PostureKernel {
   // (None: never) is true; ``hessian`` (None: the initial one) warm-starts BFGS. Returns
   // (status, iterations, evaluations, kkt, refined, enrichments, penalty, box, bfgs, the
   // values at the last point (as evaluate's) and its x, its pieces (pairs, slots, points_a,
-  // points_b, normals_a)). Runs without the GIL (taken again to ask should_stop).
+  // points_b, normals_a)). ``relax`` (None: hand the iteration back) solves a QP, elastic
+  // when inconsistent: relax(P, c, A_eq, b_eq, A_in, b_in, lower, upper, penalty) returns the
+  // step's (x, eq, ineq, bound multipliers, elastic) or None. ``resume`` (None: a new solve from x0)
+  // goes on from the reference's iterate x0: (penalty, box, refined, evaluations, iterations).
+  // Runs without the GIL (taken again to ask should_stop and relax).
   bp::tuple sqp(const VectorXd& x0, double sign, const bp::dict& options, double seconds,
-                const bp::object& should_stop, const bp::object& hessian) {
+                const bp::object& should_stop, const bp::object& hessian,
+                const bp::object& relax, const bp::object& resume) {
     SqpOptions o;
     auto number = [&](const char* key, double& field) {
       if (options.has_key(key)) field = bp::extract<double>(options[key]);
@@ -1059,7 +1064,7 @@ class PostureKernel {
         ? Clock::now() + std::chrono::duration_cast<Clock::duration>(
               std::chrono::duration<double>(std::max(seconds, 0.0)))
         : Clock::time_point::max();
-    bool raised = false;  // should_stop raised: its Python error is set, rethrown below
+    bool raised = false;  // should_stop or relax raised: its Python error is set, rethrown below
     std::function<bool()> stop;
     if (!should_stop.is_none()) {
       stop = [&]() {
@@ -1074,7 +1079,43 @@ class PostureKernel {
         return answer;
       };
     }
-    SqpLoop<PostureKernel> loop(*this, o);
+    SqpLoop<PostureKernel>::Relaxation relaxation;
+    if (!relax.is_none()) {
+      relaxation = [&](const SqpQp& qp, double penalty) {
+        SqpLoop<PostureKernel>::QpAnswer answer;
+        BoundedQpResult& out = answer.solution;
+        const PyGILState_STATE gil = PyGILState_Ensure();
+        try {
+          const bp::object step = relax(qp.P, qp.c, qp.A_eq, qp.b_eq, qp.A_in, qp.b_in,
+                                        qp.lower, qp.upper, penalty);
+          if (!step.is_none()) {
+            out.x = bp::extract<VectorXd>(step[0]);
+            out.eq_multipliers = bp::extract<VectorXd>(step[1]);
+            out.ineq_multipliers = bp::extract<VectorXd>(step[2]);
+            out.bound_multipliers = bp::extract<VectorXd>(step[3]);
+            answer.relaxed = bp::extract<bool>(step[4]);
+            out.solved = out.x.size() == qp.c.size() &&
+                         out.eq_multipliers.size() == qp.b_eq.size() &&
+                         out.ineq_multipliers.size() == qp.b_in.size() &&
+                         out.bound_multipliers.size() == qp.c.size();
+          }
+        } catch (const bp::error_already_set&) {
+          raised = true;
+        }
+        PyGILState_Release(gil);
+        return answer;
+      };
+    }
+    SqpLoop<PostureKernel> loop(*this, o, relaxation);
+    std::optional<SqpResume> from;
+    if (!resume.is_none()) {
+      from = SqpResume();
+      from->penalty = bp::extract<double>(resume[0]);
+      from->box = bp::extract<double>(resume[1]);
+      from->refined = bp::extract<bool>(resume[2]);
+      from->evaluations = bp::extract<int>(resume[3]);
+      from->iterations = bp::extract<int>(resume[4]);
+    }
     SqpLoop<PostureKernel>::State state;
     auto problem_seconds = [&]() {
       double total = 0.0;
@@ -1086,7 +1127,7 @@ class PostureKernel {
       PyThreadState* released = PyEval_SaveThread();
       Scope scope(timers_, SQP_LOOP);
       try {
-        state = loop.solve(x0, sign, deadline, stop, warm);
+        state = loop.solve(x0, sign, deadline, stop, warm, from);
       } catch (...) {
         PyEval_RestoreThread(released);
         throw;

@@ -7,8 +7,14 @@
 // second-order correction; the step box; the refined linearization after a kink or a stall;
 // the damped BFGS update with the multipliers held.
 //
+// An inconsistent QP, and the QPs after it until one is consistent, are solved by the
+// caller's ``Relaxation`` when one is given and ``compiled_elastic`` is off (the reference's
+// DAQP through a callback: the dense dual method is slow on the elastic form's many bounds
+// and slow to find a QP inconsistent); the loop goes on in here.
+//
 // What it does not do it hands back (status HANDOFF, the state as at the start of the
-// iteration, which the reference then repeats): a QP that neither the QP nor its elastic
+// iteration, which the reference then repeats and the loop resumes after, SqpResume): a QP
+// that neither the QP nor its elastic
 // form solves (the reference falls back on OSQP), a stalled refined model with a rejected step
 // to learn pieces from (the reference's enrich), and the final verdict of a stall (status
 // VERDICT: the best-fitting multipliers, an NNLS, decide 'converged' or 'stalled').
@@ -96,6 +102,14 @@ inline constexpr double QP_PRIMAL_TOLERANCE = PRIMAL_TOLERANCE;
 // Thrown where the reference must take over (the file's header); caught by the loop.
 struct SqpHandoff {};
 
+// Where a solve goes on after the reference took a handed-back iteration: the state it left
+// (the point itself is the solve's x0, the BFGS matrix its hessian).
+struct SqpResume {
+  double penalty = 1.0, box = 1.0;
+  bool refined = false;
+  int evaluations = 1, iterations = 0;
+};
+
 template <class Kernel>
 class SqpLoop {
  public:
@@ -119,22 +133,46 @@ class SqpLoop {
     std::vector<int> active_upper, active_lower;
   };
 
-  SqpLoop(Kernel& kernel, const SqpOptions& options) : k_(kernel), s_(options) {}
+  // A QP's solution, and whether it is the elastic form's (the rows were inconsistent).
+  struct QpAnswer {
+    BoundedQpResult solution;
+    bool relaxed = false;
+  };
+
+  // A QP solved elsewhere, from the QP and the penalty, elastic when its rows are inconsistent
+  // (SqpSolver._solve_qp): the step's part of the solution (multipliers as in the QP's rows
+  // and the step's bounds); ``solved`` false when no form was solved.
+  using Relaxation = std::function<QpAnswer(const SqpQp&, double)>;
+
+  SqpLoop(Kernel& kernel, const SqpOptions& options, Relaxation relax = {})
+      : k_(kernel), s_(options), relax_(std::move(relax)) {}
 
   // The solve from x0 (sign −1 maximizes), cut at ``deadline`` or when ``should_stop`` says so
   // (asked once per iteration); ``hessian`` (empty: s·I) warm-starts the BFGS matrix.
+  // ``resume``: go on from the reference's state at x0 (an iterate: not projected again).
   State solve(const Eigen::VectorXd& x0, double sign, Clock::time_point deadline,
-              const std::function<bool()>& should_stop, const Eigen::MatrixXd& hessian) {
+              const std::function<bool()>& should_stop, const Eigen::MatrixXd& hessian,
+              const std::optional<SqpResume>& resume = std::nullopt) {
     State it;
-    Eigen::VectorXd projected;
-    const bool moved = k_.project_point(x0, nullptr, projected);
-    it.refined = s_.refine == RefineMode::ALWAYS;
-    it.lin = linearize(k_.evaluate_point(moved ? projected : x0), it.refined);
+    relaxed_last_ = false;
+    if (resume) {
+      it.refined = resume->refined;
+      it.lin = linearize(k_.evaluate_point(x0), it.refined);
+      it.penalty = resume->penalty;
+      it.box = resume->box;
+      it.evaluations = resume->evaluations;
+      it.iterations = resume->iterations;
+    } else {
+      Eigen::VectorXd projected;
+      const bool moved = k_.project_point(x0, nullptr, projected);
+      it.refined = s_.refine == RefineMode::ALWAYS;
+      it.lin = linearize(k_.evaluate_point(moved ? projected : x0), it.refined);
+      it.penalty = s_.initial_penalty;
+      it.box = s_.max_step;
+    }
     const Eigen::Index n = it.lin.gradient.size();
     it.bfgs = hessian.size() ? hessian : Eigen::MatrixXd(s_.initial_hessian *
                                                          Eigen::MatrixXd::Identity(n, n));
-    it.penalty = s_.initial_penalty;
-    it.box = s_.max_step;
     it.status = it.lin.finite ? SqpStatus::ITERATION_LIMIT : SqpStatus::NONFINITE;
     while (it.status == SqpStatus::ITERATION_LIMIT && it.iterations < s_.max_iterations) {
       if (Clock::now() >= deadline || (should_stop && should_stop())) {
@@ -181,10 +219,6 @@ class SqpLoop {
   }
 
  private:
-  struct QpAnswer {
-    BoundedQpResult solution;
-    bool relaxed = false;
-  };
 
   struct Search {
     std::optional<Values> accepted;
@@ -313,13 +347,27 @@ class SqpLoop {
 
   // The QP's solution, elastic when its rows are inconsistent (SqpSolver._solve_qp).
   QpAnswer solve_qp(const SqpQp& qp, double penalty, const ActiveSet& start = {}) const {
-    QpAnswer answer;
-    answer.solution = bounded(qp, start);
-    if (answer.solution.solved) return answer;
-    answer.relaxed = true;
     // The dense dual method is slower than DAQP on the elastic QP's many bounds (measured
-    // 4.9 ms against ~1 ms per iteration from uniform starts): the reference goes on.
-    if (!s_.compiled_elastic) throw SqpHandoff();
+    // 4.9 ms against ~1 ms per iteration from uniform starts) and slow to find a QP
+    // inconsistent: without compiled_elastic DAQP solves the QP through the caller's
+    // relaxation once one was inconsistent (until one is not), or the reference goes on.
+    const bool outside = !s_.compiled_elastic && relax_;
+    QpAnswer answer;
+    if (!(outside && relaxed_last_)) {
+      answer.solution = bounded(qp, start);
+      if (answer.solution.solved) {
+        relaxed_last_ = false;
+        return answer;
+      }
+    }
+    if (!s_.compiled_elastic) {
+      if (!relax_) throw SqpHandoff();
+      answer = relax_(qp, penalty);
+      if (!answer.solution.solved) throw SqpHandoff();  // the reference tries OSQP
+      relaxed_last_ = answer.relaxed;
+      return answer;
+    }
+    answer.relaxed = true;
     // The elastic QP starts with every slack at 0 (its bound held) and the rows and bounds of
     // the warm start: the dual method's own start, the unconstrained minimum, puts the slacks
     // at −price / ELASTIC_REGULARIZATION (~ −1e6) and then takes each back one by one.
@@ -558,6 +606,10 @@ class SqpLoop {
 
   Kernel& k_;
   SqpOptions s_;
+  Relaxation relax_;
+  // Whether the last QP was handed to relax_ and came back elastic: the next goes there first
+  // (a QP's solution does not depend on which exact solver found it; only the work does).
+  mutable bool relaxed_last_ = false;
 };
 
 }  // namespace mpm_native
