@@ -44,12 +44,12 @@ def test_qp_failures_drop_the_start_and_the_run_goes_on(monkeypatch):
     original = qp.DaqpSolver.solve
     calls = {'n': 0}
 
-    def failing_in_bursts(self, problem):
+    def failing_in_bursts(self, problem, at_lower=None):
         calls['n'] += 1
         if (calls['n'] // 10) % 3 == 0:
             return qp.QpSolution('failed', np.zeros(problem.dim), np.zeros(problem.b_eq.size),
                                  np.zeros(problem.b_in.size), np.zeros(problem.dim))
-        return original(self, problem)
+        return original(self, problem, at_lower)
 
     monkeypatch.setattr(qp.DaqpSolver, 'solve', failing_in_bursts)
     monkeypatch.setattr(qp.OsqpSolver, 'solve', failing_in_bursts)

@@ -264,6 +264,23 @@ def test_inconsistent_rows_are_infeasible_and_the_elastic_qp_solves_them():
     assert np.all(solution.ineq_multipliers <= 10.0 + 1e-3)
 
 
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_an_elastic_qp_started_at_its_slacks_bounds_has_the_same_solution(seed):
+    """DAQP started with the slacks at 0 (at_lower) solves the elastic QP it solves cold."""
+    qp = random_qp(seed, m_in=30)
+    inconsistent = QpProblem(qp.P, qp.c, qp.A_eq, qp.b_eq, qp.A_in, qp.b_in - 1.5, qp.lower,
+                             qp.upper)
+    assert DaqpSolver().solve(inconsistent).status == 'infeasible'
+    soft = elastic(inconsistent, penalty=100.0)
+    cold = DaqpSolver().solve(soft.qp)
+    warm = DaqpSolver().solve(soft.qp, soft.layout.slacks)
+    assert cold.solved and warm.solved
+    np.testing.assert_allclose(warm.x, cold.x, atol=1e-6)
+    np.testing.assert_allclose(warm.ineq_multipliers, cold.ineq_multipliers, atol=1e-5)
+    assert warm.iterations <= cold.iterations
+    assert OsqpSolver().solve(soft.qp, soft.layout.slacks).solved  # accepted, ignored
+
+
 def test_qp_backends_refuse_bad_data_without_raising():
     qp = random_qp(3)
     bad = QpProblem(qp.P, np.full(qp.dim, np.nan), qp.A_eq, qp.b_eq, qp.A_in, qp.b_in,

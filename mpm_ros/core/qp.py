@@ -49,6 +49,7 @@ QpSolverName = Literal['daqp', 'osqp']
 QP_SOLVERS: tuple[QpSolverName, ...] = ('daqp', 'osqp')
 INFINITY = 1e30  # DAQP's and OSQP's "no bound"
 DAQP_EQUALITY = 5  # DAQP's constraint-type flag of an equality row
+DAQP_ACTIVE_LOWER = 3  # DAQP's flags of a bound in the starting working set, at its lower side
 ELASTIC_REGULARIZATION = 1e-4  # curvature on the slacks: keeps DAQP's P well conditioned
 OSQP_TOLERANCE = 1e-10
 OSQP_MAX_ITERATIONS = 50000
@@ -213,19 +214,27 @@ def _finite_data(qp: QpProblem) -> bool:
 class QpSolver(Protocol):
     """Solves :class:`QpProblem` instances."""
 
-    def solve(self, qp: QpProblem) -> QpSolution:
-        """The solution, or a non-solved status (never raises on bad data)."""
+    def solve(self, qp: QpProblem, at_lower: slice | None = None) -> QpSolution:
+        """The solution, or a non-solved status (never raises on bad data).
+
+        ``at_lower``: variables thought to end at their lower bound (a warm start: the
+        solution is the same, only the solver's work changes; a solver may ignore it).
+        """
 
 
 class DaqpSolver:
     """DAQP, the dense dual active-set solver: exact solutions of small strictly convex QPs."""
 
-    def solve(self, qp: QpProblem) -> QpSolution:
+    def solve(self, qp: QpProblem, at_lower: slice | None = None) -> QpSolution:
         """Solve with simple bounds handled natively and equalities flagged as such.
 
         DAQP's order (:class:`QpLayout` with ``bounds_first``): the n bounds, then the
         equality rows, then the inequality rows; the arrays are stacked directly in that order
-        (this runs once or twice per SQP iteration).
+        (this runs once or twice per SQP iteration). ``at_lower`` starts DAQP's working set
+        with those lower bounds: on an elastic QP (its slacks at 0) DAQP's own start, the
+        unconstrained minimum, puts every slack at −price / ELASTIC_REGULARIZATION and takes
+        them back one at a time (measured from uniform starts on S1: 9.5 ms a QP cold, 4.3 ms
+        with the slacks' bounds as the start, steps within 1e-4).
         """
         if not _finite_data(qp):
             return _failed(qp, 'failed')
@@ -237,6 +246,8 @@ class DaqpSolver:
                                 np.full(qp.b_in.size, -INFINITY)])
         sense = np.zeros(upper.size, dtype=np.int32)
         sense[n:n + n_eq] = DAQP_EQUALITY
+        if at_lower is not None:
+            sense[at_lower] = DAQP_ACTIVE_LOWER
         x, _, exitflag, info = daqp.solve(np.ascontiguousarray(qp.P), qp.c, A, upper, lower,
                                           sense)
         if exitflag == -1:
@@ -252,8 +263,11 @@ class DaqpSolver:
 class OsqpSolver:
     """OSQP with tolerances of 1e-10 and polishing: exact enough for the SQP's KKT tests."""
 
-    def solve(self, qp: QpProblem) -> QpSolution:
-        """Stack rows and bounds into OSQP's l <= A z <= u and map its multipliers back."""
+    def solve(self, qp: QpProblem, at_lower: slice | None = None) -> QpSolution:
+        """Stack rows and bounds into OSQP's l <= A z <= u and map its multipliers back.
+
+        ``at_lower`` is ignored (ADMM has no working set to start).
+        """
         if not _finite_data(qp):
             return _failed(qp, 'failed')
         layout = QpLayout.of(qp)  # OSQP's order: A's rows, then the bounds as rows of I

@@ -405,14 +405,14 @@ class SqpSolver:
         s = self.settings
         price = max(s.elastic_penalty, s.elastic_penalty_factor * penalty)
         soft = elastic(qp, price)
-        relaxed = self._qp.solve(soft.qp)
+        relaxed = self._qp.solve(soft.qp, soft.layout.slacks)
         while not relaxed.solved and price > s.elastic_penalty:
             # A slack price far above the model's curvature (1e5 against a Hessian of 1e7 and
             # rows violated by decimetres: measured from uniform starts) defeats both solvers;
             # a lower one still gives a step towards feasibility.
             price = max(s.elastic_penalty, s.elastic_penalty_cut * price)
             soft = elastic(qp, price)
-            relaxed = self._qp.solve(soft.qp)
+            relaxed = self._qp.solve(soft.qp, soft.layout.slacks)
         if not relaxed.solved and not isinstance(self._qp, OsqpSolver):
             # An ill-conditioned elastic QP can defeat the active-set solver: ADMM still copes.
             relaxed = OsqpSolver().solve(soft.qp)
