@@ -25,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 import ctypes
 from dataclasses import dataclass, replace
+import gc
 import multiprocessing as mp
 import os
 import pickle
@@ -65,6 +66,29 @@ class ProblemSpec(Protocol):
         """Return the SearchProblem."""
 
 
+def return_freed_memory() -> None:
+    """Free the dropped problems now and give the heap's free pages back to the system.
+
+    A problem (pinocchio and coal models, the kernel, their caches) is freed in pieces that
+    glibc keeps in its heap: building problem after problem raised a process's RSS by ~90 MB
+    that stayed, none of it live (measured on S1 with moved obstacles: +79 MB after 10 builds,
+    −12 MB after ``malloc_trim``). Without glibc (another libc) only the collection runs.
+    """
+    gc.collect()
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
+
+
+def _malloc_trim() -> Any:
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+_MALLOC_TRIM = _malloc_trim()
+
+
 class ProblemCache:
     """The problems a process built from specs, each with its local solvers (a few at most)."""
 
@@ -81,10 +105,11 @@ class ProblemCache:
         except TypeError:  # an unhashable spec is simply not cached
             cached = None
         if cached is None:
+            if len(self._items) >= self.size:
+                self._items.clear()
+                return_freed_memory()
             cached = (spec.build(), {})
             try:
-                if len(self._items) >= self.size:
-                    self._items.clear()
                 self._items[spec] = cached
             except TypeError:
                 pass
