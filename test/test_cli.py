@@ -171,3 +171,15 @@ def test_png_without_matplotlib_says_which_extra(tmp_path):
     assert proc.returncode == 2
     assert "needs matplotlib: pip install 'mpm_ros[viz]'" in proc.stderr
     assert 'Traceback' not in proc.stderr and not (tmp_path / 'g.png').exists()
+
+
+def test_entry_points_exit_with_the_status_and_130_on_ctrl_c():
+    from mpm_ros.tools.entry import exit_with
+
+    def interrupted(argv):
+        raise KeyboardInterrupt
+
+    for command, status in ((lambda argv: 2, 2), (lambda argv: 0, 0), (interrupted, 130)):
+        with pytest.raises(SystemExit) as done:
+            exit_with(command, [])
+        assert done.value.code == status

@@ -25,6 +25,7 @@ from mpm_ros.core.report import run_document
 from mpm_ros.core.search import RunResult, Search
 from mpm_ros.core.selection import SelectionRule, Suggestion, select_minima
 from mpm_ros.core.strategies import LocalSolve
+from mpm_ros.tools.entry import exit_with
 
 
 def _finite_float(text: str) -> float:
@@ -220,10 +221,7 @@ def run(argv: Sequence[str] | None = None) -> int:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point."""
-    try:
-        sys.exit(run(argv))
-    except KeyboardInterrupt:
-        sys.exit(130)
+    exit_with(run, argv)
 
 
 if __name__ == '__main__':

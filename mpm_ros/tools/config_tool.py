@@ -26,6 +26,7 @@ from mpm_ros.core.errors import MpmError
 from mpm_ros.core.problem import PostureProblem
 from mpm_ros.core.robot import RobotModel, load_robot_config
 from mpm_ros.core.robot_setup import Finding, check_config, propose_config
+from mpm_ros.tools.entry import exit_with
 
 PROG = 'mpm-config'
 TO_CHECK = (
@@ -143,10 +144,7 @@ def run(argv: Sequence[str] | None = None) -> int:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point."""
-    try:
-        sys.exit(run(argv))
-    except KeyboardInterrupt:
-        sys.exit(130)
+    exit_with(run, argv)
 
 
 if __name__ == '__main__':
