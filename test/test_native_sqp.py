@@ -20,7 +20,6 @@ returns. Deadlines and cancels cut a compiled solve like the reference's.
 
 from dataclasses import replace
 
-import daqp
 from generated_robots import make_robot
 import numpy as np
 import pytest
@@ -29,6 +28,7 @@ from robots import CONFIG
 from mpm_ros.core import native
 from mpm_ros.core.certificate import certify
 from mpm_ros.core.problem import PostureSpec
+from mpm_ros.core.qp import DaqpSolver, QpProblem
 from mpm_ros.core.sqp import SqpSettings, SqpSolver
 from mpm_ros.tools import config_tool
 
@@ -272,19 +272,6 @@ def test_the_reference_settings_keep_the_python_loop(warec1):
                                 None) is None
 
 
-def daqp_bounded(H, c, A_eq, b_eq, A_in, b_in, lower, upper):
-    """DAQP with the bounds as its simple bounds: (solved, x, ν, μ, w)."""
-    n, me = c.size, b_eq.size
-    A = np.vstack([A_eq, A_in])
-    sense = np.zeros(n + me + b_in.size, dtype=np.int32)
-    sense[n:n + me] = 5
-    x, _, flag, info = daqp.solve(H, c, A, np.concatenate([upper, b_eq, b_in]),
-                                  np.concatenate([lower, b_eq, np.full(b_in.size, -1e30)]),
-                                  sense)
-    lam = np.asarray(info['lam'])
-    return flag == 1, np.asarray(x), lam[n:n + me], lam[n + me:], lam[:n]
-
-
 def test_bounded_qp_matches_daqp_with_and_without_a_warm_start():
     """The loop's QP (bounds as rows) against DAQP; warm starts change nothing but the work."""
     rng = np.random.default_rng(21)
@@ -300,11 +287,11 @@ def test_bounded_qp_matches_daqp_with_and_without_a_warm_start():
         b_in = A_in @ feasible + np.abs(rng.normal(scale=0.5, size=mi))
         box = 0.2 + np.abs(feasible).max() if trial % 2 else np.inf
         lower, upper = np.full(n, -box), np.full(n, box)
-        ok, x_ref, nu_ref, mu_ref, w_ref = daqp_bounded(H, c, A_eq, b_eq, A_in, b_in, lower,
-                                                        upper)
+        ref = DaqpSolver().solve(QpProblem(H, c, A_eq, b_eq, A_in, b_in, lower, upper))
+        x_ref, w_ref = ref.x, ref.bound_multipliers
         cold = _native.bounded_qp(H, c, A_eq, b_eq, A_in, b_in, lower, upper, [], [], [])
-        assert cold[0] == ok
-        if not ok:
+        assert cold[0] == ref.solved
+        if not ref.solved:
             continue
         solved += 1
         scale = max(1.0, float(np.abs(x_ref).max()))
