@@ -7,6 +7,7 @@ helper here blocks by polling, with timeouts of at least 5 s where discovery is 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 import json
 import os
 from pathlib import Path
@@ -325,3 +326,24 @@ class NodeProcess:
         self.client.destroy()
         rclpy.try_shutdown(context=self.context)
         self.thread.join(timeout=5.0)
+
+
+def start_together(*configs: Mapping[str, Any]) -> list[NodeProcess]:
+    """Start a :class:`NodeProcess` per keyword set at once; all are closed if one fails.
+
+    Each start waits for its node (interpreter, robot model, discovery): started one after
+    another, a test with several nodes would wait that long for each.
+    """
+    with ThreadPoolExecutor(len(configs)) as pool:
+        futures = [pool.submit(NodeProcess, **config) for config in configs]
+    started, failures = [], []
+    for future in futures:
+        try:
+            started.append(future.result())
+        except Exception as exc:  # noqa: BLE001 - re-raised below, after the others close
+            failures.append(exc)
+    if failures:
+        for node in started:
+            node.close()
+        raise failures[0]
+    return started

@@ -18,10 +18,12 @@ from node_harness import (
     alive,
     marker,
     served,
+    start_together,
     wait_until,
 )
 import pytest
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -129,31 +131,39 @@ def test_latched_obstacles_with_a_durability_override():
         rclpy.try_shutdown(context=context)
 
 
-@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
-def test_signal_during_a_request_ends_the_node_and_its_workers(signum):
-    node = NodeProcess(f'signal{signum}', workers=2, time_budget=60.0)
+def test_a_signal_during_a_request_ends_the_node_and_its_workers():
+    # SIGINT to one node, SIGTERM to another: both started, asked and signalled at once.
+    signums = (signal.SIGINT, signal.SIGTERM)
+    nodes = start_together(*[dict(namespace=f'signal{signum}', workers=2, time_budget=60.0)
+                             for signum in signums])
     try:
-        pid = node.process.pid
-        wait_until(lambda: len(children_of(pid)) >= 2, 10.0,
-                   'a worker process and the resource tracker')
-        workers = children_of(pid)
-        before = node.client.postures.count()
-        node.client.call_async('suggest')
-        wait_until(lambda: node.client.postures.count() > before, 30.0,
-                   'the request to find a first posture')
+        for node in nodes:
+            wait_until(lambda node=node: len(children_of(node.process.pid)) >= 2, 10.0,
+                       'a worker process and the resource tracker')
+        workers = [children_of(node.process.pid) for node in nodes]
+        before = [node.client.postures.count() for node in nodes]
+        for node in nodes:
+            node.client.call_async('suggest')
+        for node, count in zip(nodes, before):
+            wait_until(lambda node=node, count=count: node.client.postures.count() > count, 30.0,
+                       f'the request of {node.client.target} to find a first posture')
         started = time.monotonic()
-        node.process.send_signal(signum)
-        try:
-            status = node.process.wait(timeout=20.0)
-        except subprocess.TimeoutExpired:
-            raise AssertionError('no exit after the signal:\n' + ''.join(node.output)) from None
-        took = time.monotonic() - started
-        assert status == 0, ''.join(node.output)
-        wait_until(lambda: not any(alive(w) for w in workers), 10.0,
-                   'the worker processes to exit')
-        print(f'{signal.Signals(signum).name}: node exited {took:.2f} s after the signal')
+        for node, signum in zip(nodes, signums):
+            node.process.send_signal(signum)
+        for node, signum, spawned in zip(nodes, signums, workers):
+            name = signal.Signals(signum).name
+            try:
+                status = node.process.wait(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f'no exit after {name}:\n' + ''.join(node.output)) from None
+            took = time.monotonic() - started
+            assert status == 0, f'{name}: ' + ''.join(node.output)
+            wait_until(lambda spawned=spawned: not any(alive(w) for w in spawned), 10.0,
+                       f'the worker processes to exit after {name}')
+            print(f'{name}: node exited {took:.2f} s after the signal')
     finally:
-        node.close()
+        for node in nodes:
+            node.close()
 
 
 def worker_processes(pid: int) -> list[int]:
@@ -211,6 +221,11 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
     count = 8
     context = node_process.context
     nodes = [rclpy.create_node(f'crowd_{i}', context=context) for i in range(count)]
+    # The crowd has an executor of its own, stopped (its thread joined) before its nodes are
+    # destroyed: a node destroyed while an executor still waits on it ends that executor's
+    # thread (InvalidHandle), and with the module's executor every later call of its client.
+    crowd = SingleThreadedExecutor(context=context)
+    spinner = threading.Thread(target=crowd.spin, daemon=True)
     # Long enough that every busy answer is back before the one request ends, even under load
     # (no posture cap: the budget ends it).
     assert all(r.successful for r in node_process.client.set_parameters(time_budget=3.0,
@@ -219,7 +234,8 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
         callers = [n.create_client(Trigger, '/proc/posture_suggester/suggest_postures')
                    for n in nodes]
         for n in nodes:
-            node_process.executor.add_node(n)
+            crowd.add_node(n)
+        spinner.start()
         for caller in callers:
             assert caller.wait_for_service(timeout_sec=15.0)
         barrier = threading.Barrier(count)
@@ -250,8 +266,10 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
         response, doc = node_process.client.suggest()
         assert served(response, doc), doc
     finally:
+        crowd.shutdown(timeout_sec=5.0)
+        if spinner.is_alive():
+            spinner.join(timeout=5.0)
         for n in nodes:
-            node_process.executor.remove_node(n)
             n.destroy_node()
         assert all(r.successful for r in node_process.client.set_parameters(
             time_budget=BUDGET_S, max_postures=MAX_POSTURES))
