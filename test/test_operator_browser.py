@@ -444,6 +444,10 @@ def test_off_the_loopback_the_page_needs_its_token(system):
     # 127.0.0.2 is this machine, but not the loopback address the rule lets through.
     gated = RosProcess('mpm_ros.ros.operator', 'gated', port=0, host='127.0.0.2',
                        suggester=SUGGESTER, shadows=False)
+    # A token too short to be one is refused at start-up (checked at the end): started now,
+    # its start-up overlaps the gated page's.
+    refused = RosProcess('mpm_ros.ros.operator', 'refused', port=0, host='127.0.0.2',
+                         token='short', suggester=SUGGESTER)
     url = Collector(system.client.node, String, '/gated/posture_operator/url')
     try:
         link = url.wait(1, timeout=STARTUP_TIMEOUT_S).data
@@ -471,11 +475,10 @@ def test_off_the_loopback_the_page_needs_its_token(system):
         assert 'token' not in page.url  # the redirect took it out of the address bar
         page.close()
     finally:
-        assert gated.stop() == 0, gated.log()
-    # A token too short to be one is refused at start-up, with the reason.
-    refused = RosProcess('mpm_ros.ros.operator', 'gated', port=0, host='127.0.0.2',
-                         token='short', suggester=SUGGESTER)
-    refused.process.wait(timeout=STARTUP_TIMEOUT_S)
+        stopped = gated.stop()
+        refused.process.wait(timeout=STARTUP_TIMEOUT_S)
+        assert stopped == 0, gated.log()
+    # The too-short token: refused at start-up, with the reason.
     assert refused.stop() == 1 and 'token must be 16 to 256 characters' in refused.log()
 
 
