@@ -27,6 +27,13 @@ the node.
 
 from __future__ import annotations
 
+if __name__ == '__main__':
+    # python -m mpm_ros.ros.node: SIGINT blocked and the process re-executed (take_sigint)
+    # before the imports below, which the first process would otherwise pay for nothing.
+    from mpm_ros.ros.sigint import reexecute_with_sigint_blocked
+
+    reexecute_with_sigint_blocked('mpm_ros.ros.node')
+
 from collections import deque
 from collections.abc import Callable
 import sys

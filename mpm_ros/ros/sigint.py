@@ -20,8 +20,11 @@ import threading
 MALLOC_ARENAS = 2
 
 
-def take_sigint(module: str) -> threading.Event:
-    """Block SIGINT everywhere and return an event set when one arrives.
+def reexecute_with_sigint_blocked(module: str) -> None:
+    """Re-execute the program as ``python -m <module>`` with SIGINT blocked, unless it is.
+
+    Called before a program's heavy imports (the node's ``__main__``), so that they are paid
+    once, by the re-executed process; :func:`take_sigint` calls it too (a console script).
 
     Args:
         module: the program, as ``python -m <module>`` re-executes it (once, the first time).
@@ -37,6 +40,16 @@ def take_sigint(module: str) -> threading.Event:
         sys.stdout.flush()
         sys.stderr.flush()
         os.execv(sys.executable, [sys.executable, '-m', module, *sys.argv[1:]])
+
+
+def take_sigint(module: str) -> threading.Event:
+    """Block SIGINT everywhere and return an event set when one arrives.
+
+    Args:
+        module: the program, as ``python -m <module>`` re-executes it (once, the first time).
+
+    """
+    reexecute_with_sigint_blocked(module)
     # Starting multiprocessing's resource tracker UNBLOCKS SIGINT in the calling thread
     # (CPython 3.11 resource_tracker.ensure_running): start it now, then block again, so the
     # worker pool created later does not reopen the hole.
