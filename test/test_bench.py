@@ -240,7 +240,7 @@ def test_speed_against_a_baseline_tree_alternates_the_engines(tmp_path: Path, ca
     from mpm_ros.tools import speed
     here = Path(speed.__file__).resolve().parents[2]
     out = tmp_path / 'speed.json'
-    speed.main(['--strategies', 'nominal,uniform', '--solvers', 'sqp', '--budget', '1',
+    speed.main(['--strategies', 'nominal,uniform', '--solvers', 'sqp', '--budget', '0.5',
                 '--seeds', '2', '--baseline', str(here), '--json', str(out)])
     import json
     runs = json.loads(out.read_text())['runs']
