@@ -232,6 +232,27 @@ class Spinning:
         self.thread.join(timeout=5.0)
 
 
+class OwnExecutor:
+    """Nodes spun by an executor of their own (a thread); :meth:`stop` joins it.
+
+    For nodes a test adds beside a module's: destroyed while an executor still waits on them
+    (removing them from a spinning executor is not enough, it may be building its wait set from
+    them), they end that executor's thread (InvalidHandle), and with the module's executor
+    every later test of the module. Stop this one, then destroy its nodes.
+    """
+
+    def __init__(self, context: Context, *nodes: Node, threads: int = 4) -> None:
+        self.executor = MultiThreadedExecutor(num_threads=threads, context=context)
+        for node in nodes:
+            self.executor.add_node(node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.executor.shutdown(timeout_sec=5.0)
+        self.thread.join(timeout=5.0)
+
+
 class RosProcess:
     """A ROS program in its own process with ``--ros-args ...``, its output kept."""
 

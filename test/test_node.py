@@ -19,6 +19,7 @@ from node_harness import (
     NOMINAL,
     Client,
     Collector,
+    OwnExecutor,
     Spinning,
     marker,
     served,
@@ -584,8 +585,7 @@ def test_robot_description_topic(harness):
         Parameter('max_postures', value=1), Parameter('workers', value=1)])
     client = Client(context, target='/rd/posture_suggester', topic_prefix='/rd/',
                     name='rd_client')
-    harness.executor.add_node(node)
-    harness.executor.add_node(client.node)
+    spinning = OwnExecutor(context, node, client.node)
     republished = Collector(client.node, String, '/rd/posture_suggester/robot_description')
     try:
         client.wait_ready()
@@ -619,9 +619,8 @@ def test_robot_description_topic(harness):
         # The model of the results, for displays (the operator page draws it).
         assert republished.wait(1).data == WARECI_URDF
     finally:
-        harness.executor.remove_node(node)
-        harness.executor.remove_node(client.node)
         node.close()
+        spinning.stop()
         node.destroy_node()
         client.destroy()
 

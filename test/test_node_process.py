@@ -15,6 +15,7 @@ from node_harness import (
     LONG_BUDGET_S,
     Collector,
     NodeProcess,
+    OwnExecutor,
     alive,
     marker,
     served,
@@ -23,7 +24,6 @@ from node_harness import (
 )
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -221,21 +221,15 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
     count = 8
     context = node_process.context
     nodes = [rclpy.create_node(f'crowd_{i}', context=context) for i in range(count)]
-    # The crowd has an executor of its own, stopped (its thread joined) before its nodes are
-    # destroyed: a node destroyed while an executor still waits on it ends that executor's
-    # thread (InvalidHandle), and with the module's executor every later call of its client.
-    crowd = SingleThreadedExecutor(context=context)
-    spinner = threading.Thread(target=crowd.spin, daemon=True)
     # Long enough that every busy answer is back before the one request ends, even under load
     # (no posture cap: the budget ends it).
     assert all(r.successful for r in node_process.client.set_parameters(time_budget=3.0,
                                                                          max_postures=0))
+    crowd: OwnExecutor | None = None
     try:
         callers = [n.create_client(Trigger, '/proc/posture_suggester/suggest_postures')
                    for n in nodes]
-        for n in nodes:
-            crowd.add_node(n)
-        spinner.start()
+        crowd = OwnExecutor(context, *nodes)  # stopped before the nodes go
         for caller in callers:
             assert caller.wait_for_service(timeout_sec=15.0)
         barrier = threading.Barrier(count)
@@ -266,9 +260,8 @@ def test_many_clients_at_once_one_runs_the_others_are_busy(node_process):
         response, doc = node_process.client.suggest()
         assert served(response, doc), doc
     finally:
-        crowd.shutdown(timeout_sec=5.0)
-        if spinner.is_alive():
-            spinner.join(timeout=5.0)
+        if crowd is not None:
+            crowd.stop()
         for n in nodes:
             n.destroy_node()
         assert all(r.successful for r in node_process.client.set_parameters(
