@@ -7,6 +7,7 @@ helper here blocks by polling, with timeouts of at least 5 s where discovery is 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 import json
 import os
 from pathlib import Path
@@ -231,6 +232,27 @@ class Spinning:
         self.thread.join(timeout=5.0)
 
 
+class OwnExecutor:
+    """Nodes spun by an executor of their own (a thread); :meth:`stop` joins it.
+
+    For nodes a test adds beside a module's: destroyed while an executor still waits on them
+    (removing them from a spinning executor is not enough, it may be building its wait set from
+    them), they end that executor's thread (InvalidHandle), and with the module's executor
+    every later test of the module. Stop this one, then destroy its nodes.
+    """
+
+    def __init__(self, context: Context, *nodes: Node, threads: int = 4) -> None:
+        self.executor = MultiThreadedExecutor(num_threads=threads, context=context)
+        for node in nodes:
+            self.executor.add_node(node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.executor.shutdown(timeout_sec=5.0)
+        self.thread.join(timeout=5.0)
+
+
 class RosProcess:
     """A ROS program in its own process with ``--ros-args ...``, its output kept."""
 
@@ -325,3 +347,24 @@ class NodeProcess:
         self.client.destroy()
         rclpy.try_shutdown(context=self.context)
         self.thread.join(timeout=5.0)
+
+
+def start_together(*configs: Mapping[str, Any]) -> list[NodeProcess]:
+    """Start a :class:`NodeProcess` per keyword set at once; all are closed if one fails.
+
+    Each start waits for its node (interpreter, robot model, discovery): started one after
+    another, a test with several nodes would wait that long for each.
+    """
+    with ThreadPoolExecutor(len(configs)) as pool:
+        futures = [pool.submit(NodeProcess, **config) for config in configs]
+    started, failures = [], []
+    for future in futures:
+        try:
+            started.append(future.result())
+        except Exception as exc:  # noqa: BLE001 - re-raised below, after the others close
+            failures.append(exc)
+    if failures:
+        for node in started:
+            node.close()
+        raise failures[0]
+    return started
