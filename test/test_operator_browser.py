@@ -484,6 +484,9 @@ def test_off_the_loopback_the_page_needs_its_token(system):
 
 def test_the_page_stops_at_once_on_sigint_with_a_request_pending(system):
     page = system.page
+    # Pending for sure: a request of the suggester's default cap (4 postures) can end before
+    # the page draws its 'asking' line (seen in CI, both updates in one frame of a busy page).
+    system.set_parameters(max_postures=0, time_budget=60.0)
     page.get_by_role('button', name='Suggest again').click()
     page.get_by_text('asking').first.wait_for()
     assert system.operator.stop(timeout=10.0) == 0, system.operator.log()
