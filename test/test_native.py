@@ -109,6 +109,11 @@ def compare(compiled, reference, x, flat_faces=False):
         assert slack.max() <= 1e-7 * max(1.0, float(np.abs(expected.wrenches).max())), \
             f'active wrench rows {torque.active_rows} and {expected.active_rows}'
     close(torque.slack, expected.slack, 'wrench slack', tol)
+    # Every pair's distance (the feasibility check's) and the check's verdict.
+    close(compiled.distances(x), reference.distances(x), "every pair's distance", distance_tol)
+    ours_check, theirs_check = compiled.check(x), reference.check(x)
+    assert (ours_check.feasible, ours_check.closest_pair, ours_check.reason) == \
+        (theirs_check.feasible, theirs_check.closest_pair, theirs_check.reason)
     for refine in (False, True):
         mine = compiled.linearize(ours, refine, curvature=True)
         truth = reference.linearize(theirs, refine, curvature=True)
@@ -175,6 +180,13 @@ def test_kernel_matches_the_reference(name):
         close(compiled.lagrangian_gradient(near, truth, 1.0, nu, mu),
               reference.lagrangian_gradient(near, truth, 1.0, nu, mu), 'Lagrangian gradient',
               ELASTIC_RELATIVE if not theirs.state.torque.holdable else QP_RELATIVE)
+        # Several points in one call (the certificate's difference Hessian), maximizing.
+        points = np.array([x, near, reference.integrate(x, rng.normal(0.0, 1e-6,
+                                                                      reference.tangent_dim))])
+        close(compiled.lagrangian_gradients(points, truth, -1.0, nu, mu),
+              reference.lagrangian_gradients(points, truth, -1.0, nu, mu),
+              'Lagrangian gradients', ELASTIC_RELATIVE if not theirs.state.torque.holdable
+              else QP_RELATIVE)
     if compiled.static_torque.mode == 'contact':  # both branches of the wrench QP compared
         assert held and unheld
 
@@ -332,3 +344,24 @@ def test_non_finite_points_give_non_finite_values_on_both_engines(bad):
         assert (ours is None) == (theirs is None)
         if theirs is not None:  # the feet reached (an arm's joint): the same projection
             np.testing.assert_allclose(ours, theirs, rtol=0.0, atol=1e-12)
+        # The certificate's Lagrangian gradients: the nominal's row finite, the bad point's
+        # finite on one engine only where it is on the other (and never at a NaN or inf).
+        lin = reference.linearize(reference.evaluate(reference.nominal_x), True)
+        nu, mu = np.ones(lin.eq_jacobian.shape[0]), np.ones(lin.ineq.size)
+        finite = []
+        for problem in (compiled, reference):
+            rows = problem.lagrangian_gradients(np.array([reference.nominal_x, x]), lin, 1.0,
+                                                nu, mu)
+            assert np.all(np.isfinite(rows[0]))
+            finite.append(bool(np.all(np.isfinite(rows[1]))))
+        assert finite[0] == finite[1] and (math.isfinite(bad) or not finite[0])
+
+
+def test_lagrangian_gradients_of_the_wrong_shapes_are_refused():
+    compiled, reference = both_engines(SPECS['S1'])
+    lin = reference.linearize(reference.evaluate(reference.nominal_x), True)
+    nu, mu = np.ones(lin.eq_jacobian.shape[0]), np.ones(lin.ineq.size)
+    points = reference.nominal_x[None]
+    for bad in ((points[:, 1:], nu, mu), (points, nu[1:], mu), (points, nu, np.ones(mu.size + 1))):
+        with pytest.raises(ValueError, match='one multiplier per foot row'):
+            compiled.lagrangian_gradients(bad[0], lin, 1.0, bad[1], bad[2])

@@ -59,6 +59,11 @@ class CertifiableProblem(SqpProblem, Protocol):
                             row_multipliers: FloatArray) -> FloatArray:
         """±∇f(x) + J_h(x)ᵀν + Σ_r μ_r ∇g_r(x), the rows being ``reference``'s pieces at x."""
 
+    def lagrangian_gradients(self, points: FloatArray, reference: Linearization, sign: float,
+                             eq_multipliers: FloatArray,
+                             row_multipliers: FloatArray) -> FloatArray:
+        """:meth:`lagrangian_gradient` at each row of ``points``: one row per point."""
+
 
 @dataclass(frozen=True)
 class CertificateSettings:
@@ -186,13 +191,10 @@ def _verdict(problem: CertifiableProblem, x: FloatArray, lin: Linearization, sig
     if k == 0:
         return Certificate(not reasons, True, kkt, math.inf, 0, empty, '; '.join(reasons),
                            descent)
-    reference = problem.lagrangian_gradient(x, lin, sign, eq_mult, row_mult)
-    columns = np.empty((problem.tangent_dim, k))
     h = s.difference_step
-    for j in range(k):
-        moved = problem.integrate(x, h * basis[:, j])
-        columns[:, j] = (problem.lagrangian_gradient(moved, lin, sign, eq_mult, row_mult)
-                         - reference) / h
+    points = np.array([x] + [problem.integrate(x, h * basis[:, j]) for j in range(k)])
+    gradients = problem.lagrangian_gradients(points, lin, sign, eq_mult, row_mult)
+    columns = (gradients[1:] - gradients[0]).T / h
     reduced = basis.T @ columns
     reduced = 0.5 * (reduced + reduced.T)
     values, vectors = np.linalg.eigh(reduced)

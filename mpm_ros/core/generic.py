@@ -168,6 +168,13 @@ class FunctionProblem:
         """±∇f(x) (the box's multipliers are fixed by the certificate)."""
         return sign * self.gradient(x)
 
+    def lagrangian_gradients(self, points: FloatArray, reference: Linearization, sign: float,
+                             eq_multipliers: FloatArray,
+                             row_multipliers: FloatArray) -> FloatArray:
+        """±∇f at each row of ``points``."""
+        return np.array([sign * self.gradient(x) for x in points]).reshape(
+            len(points), self.tangent_dim)
+
     def chart(self, x0: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
         """X₀ + v and the identity."""
         return self.integrate(x0, v), np.eye(self.tangent_dim)

@@ -197,6 +197,21 @@ class NativeEngine:
                                              pieces.points_b, pieces.normals_a)
         return values, jacobian.reshape(len(pieces), -1)
 
+    def lagrangian_gradients(self, points: FloatArray, pieces: Pieces, sign: float,
+                             eq_multipliers: FloatArray,
+                             row_multipliers: FloatArray) -> FloatArray:
+        """±∇f + J_hᵀν + Σ μ_r ∇g_r at each row of ``points`` (m × nq), rows (m × nv).
+
+        The rows g_r are the COM edges, then ``pieces`` (multipliers in that order); each
+        point's torque state is its own, its distances are not needed.
+        """
+        points = np.ascontiguousarray(points, dtype=float)
+        # reshaped: eigenpy hands a one-row matrix back as a vector.
+        return np.asarray(self._kernel.lagrangian_gradients(
+            points, float(sign), np.ascontiguousarray(eq_multipliers, dtype=float),
+            np.ascontiguousarray(row_multipliers, dtype=float), _ints(pieces.pairs),
+            pieces.points_a, pieces.points_b, pieces.normals_a)).reshape(len(points), -1)
+
     def pair_distances(self, q: FloatArray, pairs: Any) -> FloatArray:
         """The signed distances of exactly ``pairs`` at q, metres."""
         return np.asarray(self._kernel.pair_distances(np.ascontiguousarray(q, dtype=float),

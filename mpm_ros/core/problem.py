@@ -535,16 +535,11 @@ class PostureProblem:
                             eq_multipliers: FloatArray,
                             row_multipliers: FloatArray) -> FloatArray:
         """±∇f + J_hᵀν + Σ μ_r ∇g_r at x, the rows being ``reference``'s COM edges and pieces."""
+        if self.native is not None:
+            return self.lagrangian_gradients(np.asarray(x, dtype=float)[None], reference, sign,
+                                             eq_multipliers, row_multipliers)[0]
         rows: _Rows = reference.state
         n_com = self.support.dim
-        if self.native is not None:
-            evaluation = self.native.evaluate(x)
-            gradient, _, eq_jacobian, _, com_jacobian, _, piece_jacobian = \
-                self.native.linearize(evaluation, rows.pieces, False)
-            piece_jacobian = piece_jacobian.reshape(-1, self.tangent_dim)
-            return np.asarray(sign * gradient + eq_jacobian.T @ eq_multipliers
-                              + com_jacobian.T @ row_multipliers[:n_com]
-                              + piece_jacobian.T @ row_multipliers[n_com:])
         kin = self.kinematics.at(x, derivatives=True)
         torque = self.static_torque.linearize(kin, curvature=False)
         gradient = sign * (torque.gradient + self.closeness.linearize(kin).gradient) / \
@@ -556,6 +551,22 @@ class PostureProblem:
                           + com_jacobian.T @ row_multipliers[:n_com]
                           + piece_jacobian.T @ row_multipliers[n_com:])
 
+    def lagrangian_gradients(self, points: FloatArray, reference: Linearization, sign: float,
+                             eq_multipliers: FloatArray,
+                             row_multipliers: FloatArray) -> FloatArray:
+        """:meth:`lagrangian_gradient` at each row of ``points`` (m × nq): m × tangent_dim.
+
+        The native engine computes them in one call (the certificate's difference Hessian);
+        the Python engine, the reference, point by point.
+        """
+        if self.native is not None:
+            rows: _Rows = reference.state
+            return self.native.lagrangian_gradients(points, rows.pieces, sign, eq_multipliers,
+                                                    row_multipliers)
+        return np.array([self.lagrangian_gradient(x, reference, sign, eq_multipliers,
+                                                  row_multipliers) for x in points]
+                        ).reshape(len(points), self.tangent_dim)
+
     def chart(self, x0: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
         """X₀ ⊕ v (joints clipped to their bounds) and ∂(x₀ ⊕ v)/∂v."""
         return self.integrate(x0, v), np.asarray(
@@ -563,7 +574,7 @@ class PostureProblem:
 
     def near_groups(self, x: FloatArray, reach: float) -> tuple[int, ...]:
         """The pairs within ``reach`` (m) of their margin at x."""
-        distances = self.collisions.distances(self.kinematics.at(x))
+        distances = self.distances(x)
         return tuple(int(k) for k in np.flatnonzero(distances < self.settings.collision_margin
                                                     + reach))
 
@@ -593,7 +604,9 @@ class PostureProblem:
         return self.static_torque.torques(self.kinematics.at(q, derivatives=True))
 
     def distances(self, q: FloatArray) -> FloatArray:
-        """Signed distances of every checked pair at q, metres."""
+        """Signed distances of every checked pair at q, metres (the kernel's, when native)."""
+        if self.native is not None:
+            return self.native.pair_distances(q, np.arange(self.collisions.count))
         return self.collisions.distances(self.kinematics.at(q))
 
     def check(self, q: FloatArray) -> Feasibility:
@@ -604,7 +617,7 @@ class PostureProblem:
         kin = self.kinematics.at(q, derivatives=True)
         pos_err, rot_err = self.feet.pose_errors(kin)
         com_margin = self.support.com_margin(kin)
-        dist = self.collisions.distances(kin)
+        dist = self.distances(q)
         min_distance = float(dist.min()) if dist.size else math.inf
         closest = self.collisions.labels[int(np.argmin(dist))] if dist.size else ''
         holdable = self.static_torque.evaluate(kin).holdable

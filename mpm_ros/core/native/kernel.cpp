@@ -37,6 +37,7 @@
 #include <cmath>
 #include <limits>
 #include <map>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -924,6 +925,39 @@ class PostureKernel {
                           d.piece_values, d.piece_jacobian);
   }
 
+  // ±∇f + J_hᵀν + J_COMᵀμ_COM + J_piecesᵀμ_pieces at each row of ``points`` with the given
+  // pieces and multipliers (PostureProblem.lagrangian_gradient, one point per row): the
+  // certificate's difference Hessian in one call. Each point needs its kinematics, torque state
+  // and derivatives, not its distances (the pieces are fixed); a non-finite point gives NaN.
+  MatrixXd lagrangian_gradients(const MatrixXd& points, double sign,
+                                const VectorXd& eq_multipliers,
+                                const VectorXd& row_multipliers, const VectorXi& piece_pairs,
+                                const MatrixXd& points_a, const MatrixXd& points_b,
+                                const MatrixXd& normals_a) {
+    const Pieces pieces = pieces_of(piece_pairs, points_a, points_b, normals_a);
+    const Index n_com = com_offsets_.size(), n_pieces = pieces.size();
+    if (points.cols() != model_.nq || eq_multipliers.size() != SPATIAL * Index(feet_.size()) ||
+        row_multipliers.size() != n_com + n_pieces)
+      throw std::invalid_argument("lagrangian_gradients: points must have nq columns, one "
+                                  "multiplier per foot row and per COM and piece row");
+    MatrixXd out(points.rows(), model_.nv);
+    for (Index r = 0; r < points.rows(); ++r) {
+      const VectorXd q = points.row(r).transpose();
+      if (!q.allFinite()) {
+        out.row(r).setConstant(std::numeric_limits<double>::quiet_NaN());
+        continue;
+      }
+      kinematics(q);
+      const TorqueState torque = torque_state(q, foot_jacobians());
+      const Derivatives d = derivatives(q, torque, pieces, false);
+      out.row(r) = (sign * d.gradient + d.eq_jacobian.transpose() * eq_multipliers +
+                    d.com_jacobian.transpose() * row_multipliers.head(n_com) +
+                    d.piece_jacobian.transpose() * row_multipliers.tail(n_pieces))
+                       .transpose();
+    }
+    return out;
+  }
+
   static Pieces pieces_of(const VectorXi& pairs, const MatrixXd& points_a,
                           const MatrixXd& points_b, const MatrixXd& normals_a,
                           const VectorXi* slots = nullptr) {
@@ -1240,6 +1274,7 @@ BOOST_PYTHON_MODULE(_native) {
       .def("evaluate", &PostureKernel::evaluate)
       .def("linearize", &PostureKernel::linearize)
       .def("rows", &PostureKernel::rows)
+      .def("lagrangian_gradients", &PostureKernel::lagrangian_gradients)
       .def("probe", &PostureKernel::probe_pieces)
       .def("pair_distances", &PostureKernel::pair_distances)
       .def("project", &PostureKernel::project)
