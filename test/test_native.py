@@ -109,6 +109,7 @@ def compare(compiled, reference, x, flat_faces=False):
         assert slack.max() <= 1e-7 * max(1.0, float(np.abs(expected.wrenches).max())), \
             f'active wrench rows {torque.active_rows} and {expected.active_rows}'
     close(torque.slack, expected.slack, 'wrench slack', tol)
+    close(compiled.cost(x), reference.cost(x), 'cost in (N·m)²', tol)
     # Every pair's distance (the feasibility check's) and the check's verdict.
     close(compiled.distances(x), reference.distances(x), "every pair's distance", distance_tol)
     ours_check, theirs_check = compiled.check(x), reference.check(x)

@@ -595,7 +595,9 @@ class PostureProblem:
     # -- results --------------------------------------------------------------------------
 
     def cost(self, q: FloatArray) -> float:
-        """f(q) in (N·m)²."""
+        """f(q) in (N·m)² (the kernel's, when native)."""
+        if self.native is not None:
+            return self.native.evaluate(q).cost * self.cost_scale
         kin = self.kinematics.at(q, derivatives=True)
         return self.static_torque.value(kin) + self.closeness.value(kin)
 

@@ -389,6 +389,8 @@ class SqpSolver:
         """Pick the QP backend."""
         self._qp = qp_solver(self.settings.qp_solver)
         self._qp_name = self.settings.qp_solver
+        # The compiled loop's options, built once per settings object (asdict is slow).
+        self._options: tuple[SqpSettings, dict[str, object]] | None = None
 
     def _solve_qp(self, qp: QpProblem, penalty: float) -> tuple[QpSolution, bool]:
         """The QP's solution, elastic when its rows are inconsistent; (solution, elastic)."""
@@ -524,8 +526,10 @@ class SqpSolver:
         run_compiled = getattr(self.problem, 'compiled_sqp', None)
         if run_compiled is None or not s.compiled_loop or curvature or s.qp_solver != 'daqp':
             return None
-        options = {**asdict(s), 'gradient_scale': self.problem.gradient_scale,
-                   'elastic_regularization': ELASTIC_REGULARIZATION}
+        if self._options is None or self._options[0] is not s:
+            self._options = (s, {**asdict(s), 'gradient_scale': self.problem.gradient_scale,
+                                 'elastic_regularization': ELASTIC_REGULARIZATION})
+        options = self._options[1]
         seconds = math.inf if deadline is None else deadline - time.monotonic()
         state = None if resume is None else \
             (resume[0].penalty, resume[0].box, resume[0].refined, resume[0].evaluations,
