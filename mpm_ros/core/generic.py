@@ -171,9 +171,10 @@ class FunctionProblem:
     def lagrangian_gradients(self, points: FloatArray, reference: Linearization, sign: float,
                              eq_multipliers: FloatArray,
                              row_multipliers: FloatArray) -> FloatArray:
-        """±∇f at each row of ``points``."""
-        return np.array([sign * self.gradient(x) for x in points]).reshape(
-            len(points), self.tangent_dim)
+        """:meth:`lagrangian_gradient` at each row of ``points``."""
+        return np.array([self.lagrangian_gradient(x, reference, sign, eq_multipliers,
+                                                  row_multipliers) for x in points]
+                        ).reshape(len(points), self.tangent_dim)
 
     def chart(self, x0: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
         """X₀ + v and the identity."""
